@@ -1,0 +1,112 @@
+"""./omniguide: one entry point for the workspace. The bash launcher bootstraps, then runs this.
+
+Each verb is a small function; the work lives in omniguide_core (ROS-free) or in the node graph.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from . import paths
+
+
+def _cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
+    from .testing import run_tests
+    return run_tests(extra)
+
+
+def _cmd_model_run(args: argparse.Namespace, extra: list[str]) -> int:
+    from omniguide_core.runner import run_model_scenario
+    from .report import print_summary
+    metrics, files = run_model_scenario(args.scenario, Path(args.out), overrides=args.set or [])
+    print_summary(metrics, files, Path(args.out))
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
+    out = Path(args.out)
+    scenario = args.scenario
+    from .orchestrate import graph_available, run_graph_scenario
+    from .report import print_summary
+    if graph_available():
+        metrics, files = run_graph_scenario(scenario, out, overrides=args.set or [])
+    else:
+        from omniguide_core.runner import run_model_scenario
+        metrics, files = run_model_scenario(scenario, out, overrides=args.set or [])
+    print_summary(metrics, files, out)
+    return 0
+
+
+def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
+    from .orchestrate import run_graph_scenario
+    from .report import print_summary
+    metrics, files = run_graph_scenario(args.scenario, Path(args.out), overrides=args.set or [],
+                                        record_bag=not args.no_bag)
+    print_summary(metrics, files, Path(args.out))
+    return 0
+
+
+def _cmd_scenario_list(args: argparse.Namespace, extra: list[str]) -> int:
+    from omniguide_core.scenario import list_scenarios
+    for name in list_scenarios():
+        print(name)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="omniguide", description=__doc__)
+    verbs = parser.add_subparsers(dest="verb", required=True)
+
+    p = verbs.add_parser("test", help="run every test (pytest; extra arguments go to pytest)")
+    p.set_defaults(func=_cmd_test, passthrough=True)
+
+    p = verbs.add_parser("demo", help="the main job: the whole graph on the default scenario")
+    p.add_argument("--scenario", default="museum_tour")
+    p.add_argument("--out", default=str(paths.repo_root() / "runs" / "demo"))
+    p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    p.set_defaults(func=_cmd_demo)
+
+    model = verbs.add_parser("model", help="the ROS-free core model").add_subparsers(dest="model_verb", required=True)
+    p = model.add_parser("run", help="integrate the core dynamics with a controller on a scenario (no ROS)")
+    p.add_argument("scenario")
+    p.add_argument("--out", required=True)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    p.set_defaults(func=_cmd_model_run)
+
+    scenario = verbs.add_parser("scenario", help="scenarios on the ROS graph").add_subparsers(dest="scenario_verb", required=True)
+    p = scenario.add_parser("run", help="run the node graph on a scenario")
+    p.add_argument("scenario")
+    p.add_argument("--out", required=True)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    p.add_argument("--no-bag", action="store_true", help="do not record DIR/bag")
+    p.set_defaults(func=_cmd_scenario_run)
+    p = scenario.add_parser("list", help="list the shipped scenarios")
+    p.set_defaults(func=_cmd_scenario_list)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    # Verbs that pass their arguments through (test -> pytest) must not be parsed by argparse.
+    if argv and argv[0] == "test":
+        return _cmd_test(argparse.Namespace(), argv[1:])
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "passthrough", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    try:
+        return int(args.func(args, extra) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (ValueError, FileNotFoundError) as exc:
+        # Config and scenario errors are user errors: one clear line, no traceback.
+        if os.environ.get("OMNIGUIDE_TRACEBACK"):
+            raise
+        print(f"omniguide: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

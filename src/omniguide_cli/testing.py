@@ -1,0 +1,44 @@
+"""./omniguide test: every test, with DDS isolated to this run.
+
+Each run gets its own ROS_DOMAIN_ID and localhost-only discovery, so two runs on one machine
+(or a test run beside a demo) never see each other's nodes. pytest's exit code is returned as
+is, except that "no tests collected" (5) is a failure, not a pass.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from .paths import repo_root
+
+TEST_PATHS = ["src/omniguide_core/tests", "omniguide_sim/test", "omniguide_fpga_bridge/test",
+              "omniguide_control/test", "omniguide_localization/test", "test"]
+PYTEST_NO_TESTS_COLLECTED = 5
+
+
+def isolated_ros_env(base: dict[str, str] | None = None) -> dict[str, str]:
+    """A copy of the environment with a private ROS_DOMAIN_ID and localhost discovery."""
+    env = dict(os.environ if base is None else base)
+    # Domain ids 1..100 are safe for Fast DDS ports; derive one from the pid unless one is forced.
+    env.setdefault("OMNIGUIDE_TEST_DOMAIN_ID", str(1 + os.getpid() % 100))
+    env["ROS_DOMAIN_ID"] = env["OMNIGUIDE_TEST_DOMAIN_ID"]
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def run_tests(pytest_args: list[str]) -> int:
+    root = repo_root()
+    env = isolated_ros_env()
+    env["PYTHONPATH"] = os.pathsep.join([str(root / "src"), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.setdefault("MPLBACKEND", "Agg")
+    paths = [p for p in TEST_PATHS if (root / p).is_dir()]
+    selected = pytest_args if any(not a.startswith("-") for a in pytest_args) else paths + pytest_args
+    cmd = [sys.executable, "-m", "pytest", *selected]
+    print(f"[omniguide] ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} {' '.join(cmd)}", flush=True)
+    code = subprocess.call(cmd, cwd=root, env=env)
+    if code == PYTEST_NO_TESTS_COLLECTED:
+        print("[omniguide] pytest collected no tests: that is a failure", file=sys.stderr)
+        return 1
+    return code
