@@ -1,0 +1,18 @@
+# omniguide_sim simulator (ros2 run omniguide_sim simulator --ros-args --params-file config/simulator.yaml)
+# The robot's TRUE plant parameters come from config/robot.yaml's '/**' section, overridden per
+# scenario (plant: ...) by the orchestrator.
+simulator:
+  ros__parameters:
+    physics_rate_hz: 1000.0     # PyBullet step [Hz]
+    control_rate_hz: 100.0      # wheel states / ground truth / clock published once per control period
+    mode: lockstep              # lockstep | realtime
+    real_time_factor: 1.0       # realtime mode only
+    floor_mu: 0.8               # wheel-floor friction coefficient
+    initial_pose: [0.0, 0.0, 0.0]   # [m, m, rad]
+    duration_s: 0.0             # 0 = run until stopped
+    lockstep_resend_s: 0.25     # re-publish period k if unanswered (wall seconds)
+    lockstep_timeout_s: 2.0     # then apply 0 V and count a missed period
+    autostart: true             # false = wait for ~/start (std_srvs/Trigger)
+    start_delay_s: 0.5
+    gui: false
+    slip_bursts: [0.0]          # [t_start, t_end, mu, ...] triples; [0.0] = none

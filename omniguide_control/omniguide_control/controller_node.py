@@ -1,0 +1,181 @@
+"""omniguide_control controller: the adaptive backstepping law (3.43)/(3.49) as a node.
+
+Steps once per control period, triggered by the feedback message for that period (the way the
+thesis's 1 kHz ISR is triggered by the timer that latches the QEP counters), so the graph runs
+the same in lockstep and in real time. A feedback message with the stamp already answered is a
+simulator resend: the last command is published again, unchanged.
+
+Feedback: ``odom`` (/odom, dead reckoning from the bridge), ``fused`` (/odometry/filtered, the EKF),
+or ``truth`` (/sim/ground_truth, for evaluation only). If feedback stops for longer than
+``feedback_timeout_s`` the node commands 0 V and says so, instead of driving on a stale pose.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from omniguide_core.assembly import make_controller, make_goal_trajectory, make_trajectory
+from omniguide_core.control import PlatformState, Reference
+from omniguide_core.params import ControllerGains, RobotParams
+from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, make_joint_state, make_odometry,
+                                   msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time)
+from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.runtime import main_for
+
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
+STATE_NAMES = ["error_x", "error_y", "error_theta", "beta_hat", "saturated", "lyapunov",
+               "compute_us", "missed_periods", "rejected_feedback"]
+GAINS = ControllerGains()
+ROBOT = RobotParams()
+SCHEMA = {
+    **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},
+    "controller_type": "adaptive",
+    "feedback": "odom",
+    "rate_hz": GAINS.rate_hz,
+    "kp": list(GAINS.kp),
+    "k": list(GAINS.k),
+    "gamma": GAINS.gamma,
+    "beta_band": list(GAINS.beta_band),
+    "beta_hat_initial_ratio": 1.0,
+    "saturation": True,
+    "scenario_file": "",
+    "goal_speed_mps": 0.2,
+    "goal_accel_mps2": 0.1,
+    "feedback_timeout_s": 0.5,
+    "path_points": 400,
+}
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        p = declare_and_read(self, SCHEMA)
+        require_choice(p, "controller_type", ("adaptive", "backstepping", "kinematic"))
+        require_choice(p, "feedback", tuple(FEEDBACK_TOPICS))
+        require_positive(p, "rate_hz", "goal_speed_mps", "goal_accel_mps2", "feedback_timeout_s")
+        self.p = p
+        self.nominal = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="controller")
+        self.gains = ControllerGains(kp=tuple(p["kp"]), k=tuple(p["k"]), gamma=p["gamma"], rate_hz=p["rate_hz"],
+                                     beta_band=tuple(p["beta_band"]))
+        self.period = self.gains.period
+        self.controller = make_controller(p["controller_type"], self.nominal, self.gains,
+                                          voltage_limit=self.nominal.voltage_limit if p["saturation"] else None,
+                                          beta_hat_initial_ratio=p["beta_hat_initial_ratio"])
+        self.trajectory = make_trajectory(p["scenario_file"]) if p["scenario_file"] else None
+        self.t0: float | None = None            # stamp of the first feedback: trajectory time 0
+        self.last_stamp: float | None = None
+        self.last_command: JointState | None = None
+        self.last_feedback_wall = time.monotonic()
+        self.hold_pose: np.ndarray | None = None
+        self.timed_out = False
+        self.counters = {"steps": 0, "missed_periods": 0, "rejected_feedback": 0, "duplicates": 0}
+
+        self.pub_cmd = self.create_publisher(JointState, "/wheel_cmd", RELIABLE)
+        self.pub_state = self.create_publisher(JointState, "/controller/state", RELIABLE)
+        self.pub_ref = self.create_publisher(Odometry, "/controller/reference", RELIABLE)
+        self.pub_path = self.create_publisher(Path, "/controller/path", LATCHED)
+        self.create_subscription(Odometry, FEEDBACK_TOPICS[p["feedback"]], self.on_feedback, RELIABLE)
+        self.create_subscription(PoseStamped, "/goal_pose", self.on_goal, 10)
+        self.create_timer(0.05, self.watch_feedback)
+        self.get_logger().info(
+            f"controller ready: {p['controller_type']} at {p['rate_hz']:g} Hz, feedback={p['feedback']} "
+            f"({FEEDBACK_TOPICS[p['feedback']]}), K={list(self.gains.k)}, Kp={list(self.gains.kp)}, "
+            f"saturation={'%g V' % self.nominal.voltage_limit if p['saturation'] else 'off (model mode)'}")
+
+    # -- reference --------------------------------------------------------------------------
+    def reference_at(self, t: float, pose: np.ndarray) -> Reference:
+        if self.trajectory is None:
+            if self.hold_pose is None:
+                self.hold_pose = pose.copy()
+            return Reference(self.hold_pose, np.zeros(3), np.zeros(3))
+        sample = self.trajectory.sample(t - self.t0)
+        return Reference(sample.pose, sample.velocity, sample.acceleration)
+
+    def on_goal(self, msg: PoseStamped) -> None:
+        goal = msg_to_pose(msg.pose)
+        if not np.all(np.isfinite(goal)):
+            self.get_logger().warn("rejected /goal_pose with non-finite values")
+            return
+        if self.last_stamp is None or self.t0 is None:
+            self.get_logger().warn("goal ignored: no feedback yet")
+            return
+        start = self.reference_at(self.last_stamp, self.hold_pose if self.hold_pose is not None else goal).pose
+        self.trajectory = make_goal_trajectory(start, goal, start_time=self.last_stamp - self.t0,
+                                               speed_limit=self.p["goal_speed_mps"],
+                                               accel_limit=self.p["goal_accel_mps2"])
+        self.get_logger().info(f"new goal {np.round(goal, 3).tolist()}: {self.trajectory.duration:.1f} s move")
+        self.publish_path()
+
+    def publish_path(self) -> None:
+        if self.trajectory is None or self.t0 is None:
+            return
+        path = Path()
+        path.header.frame_id = "map"
+        path.header.stamp = sec_to_time(self.last_stamp or 0.0)
+        horizon = self.trajectory.duration if np.isfinite(self.trajectory.duration) else 120.0
+        for t in np.linspace(0.0, horizon, self.p["path_points"]):
+            ps = PoseStamped()
+            ps.header.frame_id = "map"
+            ps.header.stamp = sec_to_time(self.t0 + t)
+            ps.pose = pose_to_msg(self.trajectory.sample(t).pose)
+            path.poses.append(ps)
+        self.pub_path.publish(path)
+
+    # -- the control step -------------------------------------------------------------------
+    def on_feedback(self, msg: Odometry) -> None:
+        try:
+            stamp, pose, velocity = odometry_to_state(msg)
+        except RejectedMessage as exc:
+            self.counters["rejected_feedback"] += 1
+            self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)
+            return
+        self.last_feedback_wall = time.monotonic()
+        self.timed_out = False
+        if self.last_stamp is not None and stamp <= self.last_stamp + 0.5 * self.period:
+            if stamp == self.last_stamp and self.last_command is not None:
+                self.counters["duplicates"] += 1
+                self.pub_cmd.publish(self.last_command)  # a resend of this period: same answer
+            return
+        if self.t0 is None:
+            self.t0 = stamp
+            self.publish_path()
+        elif stamp - self.last_stamp > 1.5 * self.period:
+            self.counters["missed_periods"] += int(round((stamp - self.last_stamp) / self.period)) - 1
+        self.last_stamp = stamp
+        self.step(stamp, pose, velocity)
+
+    def step(self, stamp: float, pose: np.ndarray, velocity: np.ndarray) -> None:
+        reference = self.reference_at(stamp, pose)
+        began = time.perf_counter()
+        out = self.controller.step(PlatformState(pose, velocity), reference, self.period)
+        compute_us = (time.perf_counter() - began) * 1e6
+        self.counters["steps"] += 1
+        ros_stamp = sec_to_time(stamp)
+        self.last_command = make_joint_state(ros_stamp, "base_link", WHEEL_NAMES, effort=out.voltage)
+        self.pub_cmd.publish(self.last_command)
+        self.pub_ref.publish(make_odometry(ros_stamp, "map", "base_link_reference", reference.pose, reference.velocity))
+        values = [*out.tracking_error, out.beta_hat, float(out.saturated), out.lyapunov, compute_us,
+                  self.counters["missed_periods"], self.counters["rejected_feedback"]]
+        self.pub_state.publish(make_joint_state(ros_stamp, "", STATE_NAMES, position=values))
+
+    def watch_feedback(self) -> None:
+        if self.last_stamp is None or self.timed_out:
+            return
+        if time.monotonic() - self.last_feedback_wall > self.p["feedback_timeout_s"]:
+            self.timed_out = True
+            self.get_logger().error(f"feedback {FEEDBACK_TOPICS[self.p['feedback']]} silent for more than "
+                                    f"{self.p['feedback_timeout_s']} s: commanding 0 V")
+            self.last_command = make_joint_state(sec_to_time(self.last_stamp), "base_link", WHEEL_NAMES,
+                                                 effort=np.zeros(4))
+            self.pub_cmd.publish(self.last_command)
+
+
+main = main_for(ControllerNode)

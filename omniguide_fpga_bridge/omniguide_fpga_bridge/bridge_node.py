@@ -1,0 +1,228 @@
+"""omniguide_fpga_bridge bridge: the SoPC of Chapter 4 between the simulator and the controller.
+
+Encoder side, once per control period (one /sim/wheel_states message): shaft angle -> encoder
+counts -> 18-bit QEP registers -> unwrapped counts -> wheel angle and speed -> dead reckoning
+(2.14) -> /wheel_states (decoded) and /odom.
+
+Command side (/wheel_cmd, volts): refused when malformed or not finite (counted in
+REJECTED_COMMANDS), else 12-bit DAC codes (clamped, saturation flagged) -> DAC registers -> the
+analog voltages on /sim/motor_voltage. The watchdog (the register map's) drives every channel to
+0 V when commands stop for WATCHDOG_TIMEOUT_MS, and latches FAULT_WATCHDOG. It runs only while
+a latched period waits for its command, so a simulator that pauses (lockstep, a slow step) is not
+mistaken for a dead controller; a dead controller still trips it within its timeout.
+
+The register map is also served over TCP (the lwIP socket of 4.2); see register_server.py.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from omniguide_core.dead_reckoning import DeadReckoner
+from omniguide_core.kinematics import world_velocity_from_wheel_speeds
+from omniguide_core.params import RobotParams
+from omniguide_core.sopc import (ControlBit, DacCodec, Fault, QepUnwrapper, RegisterMap, WheelVelocityEstimator,
+                                 counts_to_wheel_angle, shaft_angle_to_counts)
+from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
+                                   make_odometry, time_to_sec)
+from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.runtime import main_for
+
+from .register_server import RegisterServer
+
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+ROBOT = RobotParams()
+SCHEMA = {
+    **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},
+    "control_rate_hz": 100.0,
+    "initial_pose": [0.0, 0.0, 0.0],
+    "dead_reckoning": "rk2",
+    "velocity_window": 2,
+    "watchdog_timeout_ms": 100,
+    "position_variance_per_metre": 1e-4,
+    "heading_variance_per_metre": 1e-4,
+    "heading_variance_per_radian": 1e-3,
+    "tcp_enabled": True,
+    "tcp_host": "127.0.0.1",
+    "tcp_port": 0,
+}
+WATCHDOG_TICK_S = 0.01
+
+
+class BridgeNode(Node):
+    def __init__(self) -> None:
+        super().__init__("bridge")
+        p = declare_and_read(self, SCHEMA)
+        require_choice(p, "dead_reckoning", ("rk2", "rk4"))
+        require_positive(p, "control_rate_hz", "velocity_window", "watchdog_timeout_ms")
+        if len(p["initial_pose"]) != 3:
+            raise ValueError("parameter 'initial_pose' must have 3 values [x, y, theta]")
+        self.p = p
+        self.params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="bridge")
+        self.period = 1.0 / p["control_rate_hz"]
+        self.lock = threading.Lock()  # the register map is shared with the TCP server thread
+        self.registers = RegisterMap()
+        self.registers.write(self.registers.offset_of("WATCHDOG_TIMEOUT_MS"), int(p["watchdog_timeout_ms"]))
+        self.registers.write(self.registers.offset_of("ISR_PERIOD_US"), int(round(self.period * 1e6)))
+        self.registers.write(self.registers.offset_of("CONTROL"),
+                             int(ControlBit.ENABLE | ControlBit.FILTER_ENABLE | ControlBit.WATCHDOG_ENABLE))
+        self.dac = DacCodec(bits=self.params.dac_bits, span_v=(-self.params.voltage_limit, self.params.voltage_limit))
+        self.unwrapper = [QepUnwrapper(bits=self.params.qep_bits) for _ in range(4)]
+        self.velocity = WheelVelocityEstimator(self.params, rate_hz=p["control_rate_hz"], window=p["velocity_window"])
+        self.odometry = DeadReckoner(self.params, method=p["dead_reckoning"], initial_pose=p["initial_pose"],
+                                     position_variance_per_metre=p["position_variance_per_metre"],
+                                     heading_variance_per_metre=p["heading_variance_per_metre"],
+                                     heading_variance_per_radian=p["heading_variance_per_radian"])
+        self.last_wheel_stamp = None           # the period the sim waits on (lockstep)
+        self.last_wheel_msg_stamp = None
+        self.answered_stamp = None             # the last period a voltage was sent for
+        self.commands_seen = False
+        self.watchdog_tripped = False
+        self.last_tick = time.monotonic()
+        self.counters = {"periods": 0, "commands": 0, "rejected_commands": 0, "rejected_wheel_states": 0,
+                         "watchdog_trips": 0, "saturated_commands": 0}
+
+        self.pub_motor = self.create_publisher(JointState, "/sim/motor_voltage", RELIABLE)
+        self.pub_wheels = self.create_publisher(JointState, "/wheel_states", RELIABLE)
+        self.pub_odom = self.create_publisher(Odometry, "/odom", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "/sim/wheel_states", self.on_wheel_states, RELIABLE)
+        self.create_subscription(JointState, "/wheel_cmd", self.on_command, RELIABLE)
+        self.create_timer(WATCHDOG_TICK_S, self.on_watchdog_tick)
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.server = None
+        if p["tcp_enabled"]:
+            self.server = RegisterServer(self.registers, self.lock, p["tcp_host"], p["tcp_port"])
+            self.server.start()
+        self.get_logger().info(
+            f"bridge ready: {self.params.counts_per_wheel_rev} counts/wheel rev, {self.params.qep_bits}-bit QEP, "
+            f"{self.params.dac_bits}-bit DAC over +-{self.params.voltage_limit:g} V, watchdog {p['watchdog_timeout_ms']} ms"
+            + (f", register socket {self.server.address[0]}:{self.server.address[1]}" if self.server else ""))
+
+    # -- encoder side -------------------------------------------------------------------------
+    def on_wheel_states(self, msg: JointState) -> None:
+        try:
+            angles = finite_vector(msg.position, 4, "/sim/wheel_states position")
+        except RejectedMessage as exc:
+            self.counters["rejected_wheel_states"] += 1
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        stamp = time_to_sec(msg.header.stamp)
+        if self.last_wheel_stamp is not None and stamp <= self.last_wheel_stamp:
+            if stamp == self.last_wheel_stamp:
+                self.republish_for_resend()
+            return  # late or reordered: the QEP latch only moves forward
+        counts = np.asarray(shaft_angle_to_counts(angles, self.params), dtype=np.int64)
+        with self.lock:
+            for i, count in enumerate(counts):
+                self.registers.set_qep(i, int(count))
+            raw = [self.registers.read(self.registers.offset_of(f"QEP{i}")) for i in range(4)]
+        unwrapped = np.array([u.update(r) for u, r in zip(self.unwrapper, raw)], dtype=np.int64)
+        omega = self.velocity.update(unwrapped)
+        dt = self.period if self.last_wheel_stamp is None else stamp - self.last_wheel_stamp
+        pose = self.odometry.update(omega, dt)
+        self.last_wheel_stamp = stamp
+        self.last_wheel_msg_stamp = msg.header.stamp
+        self.counters["periods"] += 1
+        wheel_angle = counts_to_wheel_angle(unwrapped, self.params)
+        self.last_outputs = (make_joint_state(msg.header.stamp, "base_link", WHEEL_NAMES,
+                                              position=wheel_angle, velocity=omega),
+                             make_odometry(msg.header.stamp, "odom", "base_link", pose,
+                                           world_velocity_from_wheel_speeds(pose[2], omega, self.params),
+                                           pose_cov=self.odometry.covariance()))
+        self.pub_wheels.publish(self.last_outputs[0])
+        self.pub_odom.publish(self.last_outputs[1])
+
+    def republish_for_resend(self) -> None:
+        """The sim re-sent the period it waits on: repeat our outputs so the chain answers again."""
+        outputs = getattr(self, "last_outputs", None)
+        if outputs is not None:
+            self.pub_wheels.publish(outputs[0])
+            self.pub_odom.publish(outputs[1])
+        if self.watchdog_tripped and self.answered_stamp == self.last_wheel_stamp:
+            self.publish_motor_voltage(self.last_wheel_msg_stamp)
+
+    # -- command side -------------------------------------------------------------------------
+    def on_command(self, msg: JointState) -> None:
+        try:
+            volts = finite_vector(msg.effort, 4, "/wheel_cmd effort")
+        except RejectedMessage as exc:
+            with self.lock:
+                self.registers.increment_rejected()
+                self.registers.set_fault(Fault.NAN_COMMAND)
+            self.counters["rejected_commands"] += 1
+            self.get_logger().warn(f"rejected command: {exc}", throttle_duration_sec=1.0)
+            return
+        codes, saturated = self.dac.voltage_to_code(volts)
+        with self.lock:
+            for i in range(4):
+                self.registers.write(self.registers.offset_of(f"DAC{i}"), int(codes[i]))
+                self.registers.set_dac_saturated(i, bool(saturated[i]))
+            if self.watchdog_tripped:
+                # Commands are back: re-arm (a real host would write CONTROL.CLEAR_FAULTS).
+                self.registers.write(self.registers.offset_of("CONTROL"),
+                                     int(self.registers.control | ControlBit.CLEAR_FAULTS))
+        if self.watchdog_tripped:
+            self.watchdog_tripped = False
+            self.get_logger().info("commands resumed: watchdog re-armed")
+        self.commands_seen = True
+        self.counters["commands"] += 1
+        self.counters["saturated_commands"] += int(np.any(saturated))
+        self.publish_motor_voltage(msg.header.stamp)
+
+    def publish_motor_voltage(self, stamp) -> None:
+        with self.lock:
+            codes = self.registers.dac_output_codes()
+        volts = self.dac.code_to_voltage(np.asarray(codes))
+        self.pub_motor.publish(make_joint_state(stamp, "base_link", WHEEL_NAMES, effort=volts))
+        self.answered_stamp = max(time_to_sec(stamp), self.answered_stamp or 0.0)
+
+    def waiting_for_command(self) -> bool:
+        return self.last_wheel_stamp is not None and (self.answered_stamp is None
+                                                       or self.last_wheel_stamp > self.answered_stamp)
+
+    def on_watchdog_tick(self) -> None:
+        now = time.monotonic()
+        dt, self.last_tick = now - self.last_tick, now
+        if not self.commands_seen or not self.waiting_for_command():
+            return  # not armed before the first command: the sim's own start-up timeout covers that
+        with self.lock:
+            tripped = self.registers.tick(dt)
+        if not tripped:
+            return
+        if not self.watchdog_tripped:
+            self.watchdog_tripped = True
+            self.counters["watchdog_trips"] += 1
+            self.get_logger().error(f"watchdog: no /wheel_cmd for {self.p['watchdog_timeout_ms']} ms: "
+                                    f"every DAC channel at 0 V")
+        self.publish_motor_voltage(self.last_wheel_msg_stamp)  # 0 V: the DACs are held at midscale
+
+    def publish_diagnostics(self) -> None:
+        with self.lock:
+            faults = self.registers.faults
+            rejected = self.registers.read(self.registers.offset_of("REJECTED_COMMANDS"))
+        status = DiagnosticStatus(name="omniguide_fpga_bridge: sopc", hardware_id="sopc-emulator")
+        status.level = DiagnosticStatus.ERROR if Fault.WATCHDOG in faults else \
+            DiagnosticStatus.WARN if faults else DiagnosticStatus.OK
+        status.message = "watchdog tripped" if self.watchdog_tripped else (f"faults: {faults!r}" if faults else "ok")
+        values = {**self.counters, "fault_flags": int(faults), "rejected_register": rejected}
+        if self.server is not None:
+            values["tcp_address"] = f"{self.server.address[0]}:{self.server.address[1]}"
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+
+
+main = main_for(BridgeNode)

@@ -1,0 +1,220 @@
+"""omniguide_sim simulator: the PyBullet platform, driven by the voltages the bridge outputs.
+
+Publishes the wheel shaft angles and rates (what the encoders see), the ground truth (map frame,
+for evaluation only) and /clock. Two modes:
+
+* lockstep (default): publish period k, wait for the motor voltages stamped for period k, step the
+  physics one control period, repeat. Deterministic for a given seed, as fast as the graph allows.
+  If the answer does not come, period k is re-published after ``lockstep_resend_s`` (discovery can
+  lose a first message) and after ``lockstep_timeout_s`` the sim applies 0 V and counts a missed
+  period, so a dead controller never hangs the simulation.
+* realtime: a wall timer steps the physics at ``real_time_factor`` with the latest voltages.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from omniguide_core.params import RobotParams
+from omniguide_core.pybullet_plant import PyBulletPlant
+from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
+                                   make_odometry, sec_to_time, time_to_sec)
+from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.runtime import main_for
+
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+ROBOT_DEFAULTS = RobotParams()
+SCHEMA = {
+    **{name: getattr(ROBOT_DEFAULTS, name) for name in RobotParams.__dataclass_fields__},
+    "initial_pose": [0.0, 0.0, 0.0],
+    "floor_mu": 0.8,
+    "physics_rate_hz": 1000.0,
+    "control_rate_hz": 100.0,
+    "mode": "lockstep",
+    "real_time_factor": 1.0,
+    "duration_s": 0.0,
+    "lockstep_resend_s": 0.25,
+    "lockstep_timeout_s": 2.0,
+    "autostart": True,        # False: wait for a std_srvs/Trigger call on ~/start (the orchestrator's start gate)
+    "start_delay_s": 0.5,
+    "gui": False,
+    "slip_bursts": [0.0],     # flat [t_start, t_end, mu, ...] triples; [0.0] = none
+}
+
+
+class SimulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("simulator")
+        p = declare_and_read(self, SCHEMA)
+        require_choice(p, "mode", ("lockstep", "realtime"))
+        require_positive(p, "physics_rate_hz", "control_rate_hz", "real_time_factor", "lockstep_timeout_s")
+        if len(p["initial_pose"]) != 3:
+            raise ValueError("parameter 'initial_pose' must have 3 values [x, y, theta]")
+        params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="simulator")
+        self.p = p
+        self.physics_steps_per_period = max(1, int(round(p["physics_rate_hz"] / p["control_rate_hz"])))
+        self.period = self.physics_steps_per_period / p["physics_rate_hz"]
+        self.plant = PyBulletPlant(params, floor_mu=p["floor_mu"], physics_hz=p["physics_rate_hz"], gui=p["gui"])
+        self.plant.reset(np.asarray(p["initial_pose"], dtype=float))
+        self.bursts = _parse_bursts(p["slip_bursts"])
+        self.voltage = np.zeros(4)
+        self.period_index = 0
+        self.awaiting_since: float | None = None
+        self.last_publish_wall = 0.0
+        self.finished = False
+        self.counters = {"periods": 0, "missed_periods": 0, "resends": 0, "rejected_voltages": 0}
+
+        self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
+        self.pub_wheels = self.create_publisher(JointState, "/sim/wheel_states", RELIABLE)
+        self.pub_truth = self.create_publisher(Odometry, "/sim/ground_truth", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "/sim/motor_voltage", self.on_voltage, RELIABLE)
+        self.started_wall = time.monotonic()
+        self.start_requested = p["autostart"]
+        self.create_service(Trigger, "~/start", self.on_start)
+        if p["mode"] == "lockstep":
+            self.create_timer(0.02, self.lockstep_watch)
+        else:
+            self.create_timer(self.period / p["real_time_factor"], self.realtime_tick)
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.get_logger().info(
+            f"simulator ready: mode={p['mode']} physics {p['physics_rate_hz']:g} Hz, period {self.period * 1e3:g} ms, "
+            f"mu={p['floor_mu']:g}, start pose {p['initial_pose']}")
+
+    def on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success = not self.start_requested
+        response.message = "started" if response.success else "already started"
+        self.start_requested = True
+        self.started_wall = time.monotonic() - self.p["start_delay_s"]
+        return response
+
+    def ready_to_start(self) -> bool:
+        return self.start_requested and time.monotonic() - self.started_wall >= self.p["start_delay_s"]
+
+    # -- time -----------------------------------------------------------------------------
+    @property
+    def sim_time(self) -> float:
+        return self.period_index * self.period
+
+    def duration_reached(self) -> bool:
+        return self.p["duration_s"] > 0.0 and self.sim_time >= self.p["duration_s"] - 1e-9
+
+    # -- publishing -----------------------------------------------------------------------
+    def publish_period(self) -> None:
+        stamp = sec_to_time(self.sim_time)
+        self.pub_clock.publish(Clock(clock=stamp))
+        self.pub_wheels.publish(make_joint_state(stamp, "base_link", WHEEL_NAMES,
+                                                 position=self.plant.wheel_angles,
+                                                 velocity=self.plant.wheel_rates,
+                                                 effort=self.plant.traction_forces))
+        self.pub_truth.publish(make_odometry(stamp, "map", "base_link", self.plant.pose,
+                                             self.plant.world_velocity))
+        self.last_publish_wall = time.monotonic()
+
+    # -- stepping -------------------------------------------------------------------------
+    def advance(self, voltage: np.ndarray) -> None:
+        """Apply ``voltage`` for one control period of physics, then publish the next period."""
+        mu = _burst_mu(self.bursts, self.sim_time)
+        self.plant.set_floor_mu(self.p["floor_mu"] if mu is None else mu)
+        for _ in range(self.physics_steps_per_period):
+            self.plant.step(voltage)
+        self.period_index += 1
+        self.counters["periods"] += 1
+        if self.duration_reached():
+            self.finish()
+            return
+        self.publish_period()
+        self.awaiting_since = time.monotonic()
+
+    def finish(self) -> None:
+        self.publish_period()  # the final state, so recorders see the end of the run
+        self.finished = True
+        self.awaiting_since = None
+        self.get_logger().info(f"scenario duration reached at t={self.sim_time:.3f} s; "
+                               f"missed periods {self.counters['missed_periods']}")
+        self.publish_diagnostics()
+        # Leave the graph: the orchestrator waits for this node to exit with 0.
+        self.context.try_shutdown()
+
+    def on_voltage(self, msg: JointState) -> None:
+        try:
+            voltage = finite_vector(msg.effort, 4, "/sim/motor_voltage effort")
+        except RejectedMessage as exc:
+            self.counters["rejected_voltages"] += 1
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        self.voltage = np.clip(voltage, -self.plant.params.voltage_limit, self.plant.params.voltage_limit)
+        if self.p["mode"] != "lockstep" or self.finished or self.awaiting_since is None:
+            return
+        if abs(time_to_sec(msg.header.stamp) - self.sim_time) > 0.25 * self.period:
+            return  # an answer to an earlier period (a resend's duplicate): already applied
+        self.advance(self.voltage)
+
+    def lockstep_watch(self) -> None:
+        if self.finished:
+            return
+        now = time.monotonic()
+        if self.awaiting_since is None:
+            if self.ready_to_start():
+                self.publish_period()
+                self.awaiting_since = now
+            return
+        if now - self.awaiting_since >= self.p["lockstep_timeout_s"]:
+            self.counters["missed_periods"] += 1
+            self.get_logger().warn(f"no motor voltage for t={self.sim_time:.3f} s within "
+                                   f"{self.p['lockstep_timeout_s']} s: applying 0 V", throttle_duration_sec=2.0)
+            self.advance(np.zeros(4))
+        elif now - self.last_publish_wall >= self.p["lockstep_resend_s"]:
+            self.counters["resends"] += 1
+            self.publish_period()
+
+    def realtime_tick(self) -> None:
+        if self.finished:
+            return
+        if self.awaiting_since is None:
+            if not self.ready_to_start():
+                return
+            self.publish_period()
+            self.awaiting_since = time.monotonic()
+            return
+        self.advance(self.voltage)
+
+    def publish_diagnostics(self) -> None:
+        status = DiagnosticStatus(name="omniguide_sim: simulator", hardware_id="pybullet",
+                                  level=DiagnosticStatus.OK, message=f"t={self.sim_time:.2f} s")
+        if self.counters["missed_periods"]:
+            status.level = DiagnosticStatus.WARN
+            status.message += f", {self.counters['missed_periods']} missed periods"
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counters.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = sec_to_time(self.sim_time)
+        self.pub_diag.publish(msg)
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+def _parse_bursts(flat: list[float]) -> list[tuple[float, float, float]]:
+    if len(flat) <= 1:
+        return []
+    if len(flat) % 3:
+        raise ValueError("parameter 'slip_bursts' must be triples [t_start, t_end, mu, ...]")
+    return [(flat[i], flat[i + 1], flat[i + 2]) for i in range(0, len(flat), 3)]
+
+
+def _burst_mu(bursts: list[tuple[float, float, float]], t: float) -> float | None:
+    for start, end, mu in bursts:
+        if start <= t < end:
+            return mu
+    return None
+
+
+main = main_for(SimulatorNode)

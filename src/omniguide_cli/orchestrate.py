@@ -1,0 +1,287 @@
+"""The orchestration script: start the node graph for a scenario, run it to its end, stop it cleanly.
+
+Each node is its own process, started through the executable ``ros2 run`` would use
+(``install/<pkg>/lib/<pkg>/<exe>``, found through the ament index), with its parameters from a
+per-run ``--params-file`` generated from ``config/*.yaml`` and the scenario. The graph runs on a
+private ROS_DOMAIN_ID with discovery limited to localhost. This process also hosts the bag
+recorder and the start gate: it waits until every node is up and every topic of the loop is
+matched, then tells the simulator to start (std_srvs/Trigger on /simulator/start).
+
+A node that dies is reported with its exit code and the last lines of its log; the restart
+policy (``stop`` the graph, or ``restart`` the node) decides what happens next.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from omniguide_core.params import RobotParams, load_ros_params
+from omniguide_core.scenario import Scenario, load_scenario, scenario_to_dict
+
+from .paths import config_dir
+
+NODE_EXECUTABLES = {
+    "simulator": ("omniguide_sim", "simulator"),
+    "bridge": ("omniguide_fpga_bridge", "bridge"),
+    "controller": ("omniguide_control", "controller"),
+}
+STOP_GRACE_S = 5.0
+STARTUP_TIMEOUT_S = 60.0
+
+
+class GraphError(RuntimeError):
+    """A node failed to start or died; the message carries its exit code and last log lines."""
+
+
+@dataclasses.dataclass
+class NodeProcess:
+    name: str
+    package: str
+    executable: str
+    log_path: Path
+    process: subprocess.Popen | None = None
+    restarts: int = 0
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except FileNotFoundError:
+            return "(no log)"
+
+
+def find_executable(package: str, executable: str) -> Path:
+    """lib/<pkg>/<exe> of an installed package, found the way ``ros2 run`` finds it."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError as exc:
+        raise GraphError(f"package '{package}' not found in the ament index (is the workspace built "
+                         f"and install/setup.sh sourced?)") from exc
+    path = prefix / "lib" / package / executable
+    if not os.access(path, os.X_OK):
+        raise GraphError(f"executable '{executable}' not found in package '{package}' ({path})")
+    return path
+
+
+def graph_available() -> bool:
+    try:
+        for package, executable in NODE_EXECUTABLES.values():
+            find_executable(package, executable)
+        return True
+    except (GraphError, ImportError):
+        return False
+
+
+def private_ros_env(domain_id: int | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    if domain_id is None:
+        domain_id = int(env.get("OMNIGUIDE_DOMAIN_ID", 0)) or random.Random(os.getpid()).randint(101, 200)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("OMNIGUIDE_DISCOVERY_RANGE", "LOCALHOST")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+# ------------------------------------------------------------------------------------------
+# Parameters: config/*.yaml + the scenario -> one --params-file for the run
+# ------------------------------------------------------------------------------------------
+
+def _robot_dict(params: RobotParams) -> dict[str, Any]:
+    return dataclasses.asdict(params)
+
+
+def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict[str, dict[str, Any]]:
+    """ros__parameters for every node of the graph, from config/ and the scenario."""
+    cfg = config_dir()
+    nominal = RobotParams.from_mapping(load_ros_params(cfg / "robot.yaml", "omniguide_robot"))
+    true_plant = scenario.robot_params_true(nominal)
+    gains = scenario.controller_gains()
+    ctrl = scenario.controller
+    rate = gains.rate_hz
+    node_params = {
+        "simulator": {
+            **load_ros_params(cfg / "simulator.yaml", "simulator"),
+            **_robot_dict(true_plant),
+            "initial_pose": [float(v) for v in scenario.initial_pose],
+            "floor_mu": float(scenario.plant.floor_mu),
+            "control_rate_hz": float(rate),
+            "duration_s": float(scenario.duration_s),
+            "mode": mode,
+            "autostart": False,
+        },
+        "bridge": {
+            **load_ros_params(cfg / "bridge.yaml", "bridge"),
+            **_robot_dict(nominal),
+            "initial_pose": [float(v) for v in scenario.initial_pose],
+            "control_rate_hz": float(rate),
+        },
+        "controller": {
+            **load_ros_params(cfg / "controller.yaml", "controller"),
+            **_robot_dict(nominal),
+            "controller_type": ctrl.type,
+            "feedback": ctrl.feedback,
+            "rate_hz": float(rate),
+            "kp": [float(v) for v in gains.kp],
+            "k": [float(v) for v in gains.k],
+            "gamma": float(gains.gamma),
+            "saturation": bool(ctrl.saturation),
+            "beta_hat_initial_ratio": float(ctrl.beta_hat_initial_ratio),
+            "scenario_file": str(scenario_file),
+        },
+    }
+    node_params["controller"]["voltage_limit"] = float(ctrl.voltage_limit)
+    node_params["simulator"]["voltage_limit"] = float(max(ctrl.voltage_limit, true_plant.voltage_limit)) \
+        if ctrl.saturation else 1e6
+    node_params["bridge"]["voltage_limit"] = float(ctrl.voltage_limit) if ctrl.saturation else 1e6
+    for params in node_params.values():
+        params["use_sim_time"] = True
+    return node_params
+
+
+def write_params_file(path: Path, node_params: dict[str, dict[str, Any]]) -> None:
+    document = {name: {"ros__parameters": params} for name, params in node_params.items()}
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+
+
+# ------------------------------------------------------------------------------------------
+# The graph
+# ------------------------------------------------------------------------------------------
+
+class Graph:
+    """The node processes of one run, and their clean start and stop."""
+
+    def __init__(self, out_dir: Path, params_file: Path, env: dict[str, str], restart_policy: str = "stop",
+                 nodes: dict[str, tuple[str, str]] | None = None) -> None:
+        if restart_policy not in ("stop", "restart"):
+            raise ValueError(f"restart policy must be 'stop' or 'restart', got '{restart_policy}'")
+        self.out_dir = out_dir
+        self.params_file = params_file
+        self.env = env
+        self.restart_policy = restart_policy
+        (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+        self.nodes = {name: NodeProcess(name, pkg, exe, out_dir / "logs" / f"{name}.log")
+                      for name, (pkg, exe) in (nodes or NODE_EXECUTABLES).items()}
+        self.events: list[str] = []
+
+    def start_node(self, node: NodeProcess) -> None:
+        exe = find_executable(node.package, node.executable)
+        log = open(node.log_path, "ab")
+        node.process = subprocess.Popen(
+            [str(exe), "--ros-args", "--params-file", str(self.params_file), "-r", f"__node:={node.name}"],
+            stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        log.close()
+
+    def start(self) -> None:
+        for node in self.nodes.values():
+            self.start_node(node)
+
+    def dead_nodes(self) -> list[NodeProcess]:
+        return [n for n in self.nodes.values() if n.process is not None and n.process.poll() is not None]
+
+    def report_death(self, node: NodeProcess) -> str:
+        code = node.process.returncode if node.process else None
+        text = f"node '{node.name}' exited with code {code}; last log lines:\n{node.tail()}"
+        self.events.append(f"{time.strftime('%H:%M:%S')} {node.name} exited {code}")
+        return text
+
+    def handle_deaths(self, expected: set[str] = frozenset()) -> None:
+        """Raise GraphError for a node that died unexpectedly, or restart it if the policy says so."""
+        for node in self.dead_nodes():
+            if node.name in expected:
+                continue
+            message = self.report_death(node)
+            print(f"[omniguide] {message}", file=sys.stderr, flush=True)
+            if self.restart_policy == "restart" and node.process.returncode != 2:
+                node.restarts += 1
+                self.events.append(f"{time.strftime('%H:%M:%S')} restarting {node.name} (#{node.restarts})")
+                self.start_node(node)
+            else:
+                raise GraphError(message)
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGINT every node, wait up to STOP_GRACE_S, then SIGTERM and SIGKILL what is left."""
+        running = [n for n in self.nodes.values() if n.process and n.process.poll() is None]
+        for node in running:
+            node.process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for node in running:
+                remaining = max(0.0, deadline - time.monotonic())
+                try:
+                    node.process.wait(timeout=remaining)
+                except subprocess.TimeoutExpired:
+                    self.events.append(f"{node.name} did not stop in time: {sig.name}")
+                    node.process.send_signal(sig)
+            deadline = time.monotonic() + 2.0
+        return {n.name: (n.process.returncode if n.process else None) for n in self.nodes.values()}
+
+
+def _start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected_nodes: list[str]):
+    """An rclpy node in this process: waits for the graph, starts the sim, records the bag."""
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION")})
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    from .supervisor import Supervisor
+    return Supervisor(bag_dir, expected_nodes)
+
+
+def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
+                       mode: str | None = None, restart_policy: str = "stop") -> tuple[dict, list[Path]]:
+    """Run the node graph on a scenario; write out/metrics.json, pictures, logs and out/bag."""
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = load_scenario(scenario_ref, list(overrides))
+    mode = mode or getattr(scenario, "mode", None) or "lockstep"
+    scenario_file = out / "scenario.yaml"
+    scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
+    params_file = out / "params.yaml"
+    write_params_file(params_file, build_run_params(scenario, scenario_file, mode))
+    env = private_ros_env()
+    bag_dir = out / "bag" if record_bag else None
+    if bag_dir is not None and bag_dir.exists():
+        import shutil
+        shutil.rmtree(bag_dir)
+    graph = Graph(out, params_file, env, restart_policy=restart_policy)
+    supervisor = _start_gate_and_recorder(env, bag_dir, list(graph.nodes))
+    interrupted = False
+    began = time.monotonic()
+    wall_run_s = 0.0
+    try:
+        graph.start()
+        supervisor.wait_for_nodes(timeout=STARTUP_TIMEOUT_S, check=graph.handle_deaths)
+        run_began = time.monotonic()
+        supervisor.start_simulation()
+        sim = graph.nodes["simulator"]
+        while sim.process.poll() is None:
+            graph.handle_deaths(expected={"simulator"})
+            time.sleep(0.05)
+        wall_run_s = time.monotonic() - run_began
+        if sim.process.returncode != 0:
+            raise GraphError(graph.report_death(sim))
+    except KeyboardInterrupt:
+        interrupted = True
+        print("[omniguide] interrupted: stopping the graph", file=sys.stderr, flush=True)
+    finally:
+        supervisor.settle(0.3)
+        exit_codes = graph.stop()
+        supervisor.close()
+        (out / "exit_codes.json").write_text(json.dumps({"exit_codes": exit_codes, "events": graph.events}, indent=2))
+    if interrupted:
+        raise KeyboardInterrupt
+    run_info = {"wall_s": wall_run_s or (time.monotonic() - began), "mode": mode,
+                "exit_codes": exit_codes, "bag": str(bag_dir) if bag_dir else None}
+    if bag_dir is None:
+        return {"run": run_info}, []
+    from .report import report_from_bag
+    return report_from_bag(bag_dir, out, scenario=scenario, run_info=run_info)

@@ -1,0 +1,142 @@
+"""Metrics and pictures of a graph run, recomputed from its bag alone.
+
+The live run writes its metrics through this very function, so ``./omniguide report DIR/bag``
+gives the same metrics.json as the run did. The bag directory also holds ``omniguide_run.json``
+(the resolved scenario and the wall-clock facts of the run), which a bag cannot know by itself.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from omniguide_core.metrics import RunRecord, align_to, build_metrics, write_metrics_json
+from omniguide_core.plots import write_all_plots
+
+RUN_INFO_FILE = "omniguide_run.json"
+FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
+STATE_TOPIC = "/controller/state"
+
+
+def _stamp(msg: Any) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def _yaw(q: Any) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def _pose_series(messages: list) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps, poses (n,3)) of nav_msgs/Odometry or PoseWithCovarianceStamped messages."""
+    if not messages:
+        return np.zeros(0), np.zeros((0, 3))
+    t = np.array([_stamp(m) for _, m in messages])
+    poses = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, _yaw(m.pose.pose.orientation)]
+                      for _, m in messages])
+    return _sorted_unique(t, poses)
+
+
+def _sorted_unique(t: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop repeated stamps (simulator resends) keeping the first, in stamp order."""
+    order = np.argsort(t, kind="stable")
+    t, values = t[order], values[order]
+    keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)
+    return t[keep], values[keep]
+
+
+def record_from_messages(topics: dict[str, list], feedback: str) -> RunRecord:
+    """Time-align the recorded topics on the controller's periods (its /controller/state stamps)."""
+    state_msgs = topics.get(STATE_TOPIC, [])
+    if not state_msgs:
+        raise ValueError(f"the bag has no {STATE_TOPIC} messages: did the controller run?")
+    names = list(state_msgs[0][1].name)
+    t_state = np.array([_stamp(m) for _, m in state_msgs])
+    state = np.array([np.asarray(m.position, dtype=float) for _, m in state_msgs])
+    t, state = _sorted_unique(t_state, state)
+
+    def aligned(topic: str) -> np.ndarray | None:
+        t_src, poses = _pose_series(topics.get(topic, []))
+        return align_to(t, t_src, poses) if t_src.size else None
+
+    truth = aligned("/sim/ground_truth")
+    reference = aligned("/controller/reference")
+    feedback_pose = aligned(FEEDBACK_TOPICS[feedback])
+    cmd = topics.get("/wheel_cmd", [])
+    t_cmd, volts = _sorted_unique(np.array([_stamp(m) for _, m in cmd]),
+                                  np.array([np.asarray(m.effort, dtype=float) for _, m in cmd]).reshape(-1, 4))
+    voltage = align_to(t, t_cmd, volts)
+    if truth is None or reference is None or feedback_pose is None:
+        raise ValueError("the bag lacks ground truth, reference or feedback poses")
+    odom = aligned("/odom")
+    fused = aligned("/odometry/filtered")
+    return RunRecord(
+        t=t, truth_pose=truth, reference_pose=reference, feedback_pose=feedback_pose,
+        voltage=np.nan_to_num(voltage), saturated=state[:, names.index("saturated")] > 0.5,
+        beta_hat=state[:, names.index("beta_hat")],
+        odom_pose=odom,
+        fused_pose=fused)
+
+
+def report_from_bag(bag_dir: Path, out: Path, scenario=None, run_info: dict | None = None) -> tuple[dict, list[Path]]:
+    """metrics.json and pictures in ``out`` from the bag in ``bag_dir``."""
+    from .bag import read_messages
+    bag_dir, out = Path(bag_dir), Path(out)
+    info_path = bag_dir / RUN_INFO_FILE
+    if scenario is not None:
+        from omniguide_core.scenario import scenario_to_dict
+        info = {"scenario": scenario_to_dict(scenario), "run": run_info or {}}
+        info_path.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
+    elif info_path.exists():
+        info = json.loads(info_path.read_text())
+    else:
+        raise FileNotFoundError(f"{info_path} not found: a bag recorded by './omniguide scenario run' has it")
+    sc = info["scenario"]
+    controller = sc.get("controller", {})
+    feedback = controller.get("feedback", "odom")
+    topics = read_messages(bag_dir, None)
+    record = record_from_messages(topics, feedback)
+    metrics, files = _write_outputs(record, sc, info["run"], out)
+    return metrics, files
+
+
+def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path) -> tuple[dict, list[Path]]:
+    from omniguide_core.params import RobotParams
+    from omniguide_core.runner import scenario_info as describe
+    from omniguide_core.scenario import scenario_from_dict
+    scenario = scenario_from_dict(sc)
+    nominal = RobotParams()
+    true_params = scenario.robot_params_true(nominal)
+    scenario_info = describe(scenario, nominal)
+    run_info = {"wall_s": float(run.get("wall_s", 0.0)) or 1e-9, "mode": run.get("mode", "lockstep")}
+    metrics = build_metrics(record, scenario_info, run_info)
+    out.mkdir(parents=True, exist_ok=True)
+    write_metrics_json(out / "metrics.json", metrics)
+    files = write_all_plots(record, out, scenario.name, transient_s=scenario.transient_s,
+                            beta_true=true_params.beta,
+                            voltage_limit=scenario.controller.voltage_limit if scenario.controller.saturation else None)
+    return metrics, [out / "metrics.json", *files]
+
+
+def print_summary(metrics: dict, files: list[Path], out: Path) -> None:
+    tracking = metrics.get("tracking", {})
+    control = metrics.get("control", {})
+    run = metrics.get("run", {})
+    scenario = metrics.get("scenario", {})
+    print(f"scenario {scenario.get('name')} ({scenario.get('controller')}, feedback {scenario.get('feedback')}, "
+          f"mode {run.get('mode')})")
+    print(f"  tracking vs ground truth: mean {tracking.get('mean_cm')} cm, std {tracking.get('std_cm')} cm, "
+          f"rms {tracking.get('rms_cm')} cm, max {tracking.get('max_cm')} cm, cross-track mean "
+          f"{tracking.get('cross_track_mean_cm')} cm, heading rms {tracking.get('heading_rms_deg')} deg "
+          f"(after {tracking.get('transient_s')} s)")
+    print(f"  vs the controller's own feedback: mean {tracking.get('vs_feedback_mean_cm')} cm")
+    print(f"  control: {control.get('rate_hz')} Hz (achieved {control.get('achieved_rate_hz')}), missed periods "
+          f"{control.get('missed_periods')}, saturated {control.get('saturated_fraction')}, beta_hat "
+          f"{control.get('beta_hat_final')} (true {control.get('beta_true')})")
+    if "localization" in metrics:
+        loc = metrics["localization"]
+        print("  localization: " + ", ".join(f"{k} {v}" for k, v in sorted(loc.items())))
+    print(f"  run: {run.get('sim_duration_s')} s simulated in {run.get('wall_s')} s wall (rtf {run.get('rtf')})")
+    print(f"  wrote {len(files)} files to {out}: " + ", ".join(p.name for p in files))

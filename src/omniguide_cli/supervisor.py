@@ -1,0 +1,84 @@
+"""The orchestrator's own rclpy node: the start gate and the bag recorder of a run.
+
+It waits until every node of the graph is visible and the recorder has subscribed to every
+topic the nodes offer, then calls the simulator's ~/start service, so the bag holds the run
+from its first period.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from std_srvs.srv import Trigger
+
+# The loop's topics: the run does not start before the recorder holds each of them.
+LOOP_TOPICS = ["/clock", "/sim/wheel_states", "/sim/ground_truth", "/sim/motor_voltage", "/wheel_states",
+               "/odom", "/wheel_cmd", "/controller/state", "/controller/reference"]
+
+
+class Supervisor:
+    def __init__(self, bag_dir: Path | None, expected_nodes: list[str], expected_topics: list[str] | None = None) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("omniguide_supervisor", context=self.context)
+        self.expected_nodes = expected_nodes
+        self.expected_topics = LOOP_TOPICS if expected_topics is None else expected_topics
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor.add_node(self.node)
+        self.recorder = None
+        if bag_dir is not None:
+            from .bag import BagRecorder
+            self.recorder = BagRecorder(self.node, bag_dir, topics=None)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # shutdown races end the spin; nothing to report
+            pass
+
+    def missing(self) -> list[str]:
+        names = set(self.node.get_node_names())
+        missing = [n for n in self.expected_nodes if n not in names]
+        if self.recorder is not None:
+            recorded = set(self.recorder.recorded_topics())
+            missing += [t for t in self.expected_topics if t not in recorded]
+        return missing
+
+    def wait_for_nodes(self, timeout: float, check: Callable[[], None]) -> None:
+        deadline = time.monotonic() + timeout
+        client = self.node.create_client(Trigger, "/simulator/start")
+        while True:
+            check()
+            missing = self.missing()
+            if not missing and client.service_is_ready():
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"graph not up after {timeout:.0f} s; still missing: {', '.join(missing) or '/simulator/start'}")
+            time.sleep(0.1)
+        self.start_client = client
+
+    def start_simulation(self, timeout: float = 10.0) -> None:
+        future = self.start_client.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() > deadline:
+                raise TimeoutError("the simulator did not answer /simulator/start")
+            time.sleep(0.01)
+
+    def settle(self, seconds: float) -> None:
+        """Let the last messages of the run reach the recorder."""
+        time.sleep(seconds)
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.stop()
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=2.0)
