@@ -159,7 +159,7 @@ class ControllerGains:
 
     kp: tuple[float, float, float] = (1.43, 1.5, 2.5)
     k: tuple[float, float, float] = (50.0, 50.0, 30.0)
-    gamma: float = 0.01
+    gamma: float = 1000.0    # gamma' of (3.49), see control.AdaptiveBacksteppingController
     rate_hz: float = 100.0
     beta_band: tuple[float, float] = (0.2, 5.0)
 

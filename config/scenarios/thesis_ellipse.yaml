@@ -1,0 +1,18 @@
+# Thesis Section 3.5.5, ellipse tracking, simulation in model mode.
+# Start at the origin; reference (2 cos 0.3t, 5 sin 0.3t, pi/2): r1 = 2 m, r2 = 5 m,
+# omega_r = 0.3 rad/s, omega_o = 0. One lap is 2 pi / 0.3 = 20.94 s; we run 21 s.
+# Model mode (erratum 3): no actuator limits, truth feedback.
+name: thesis_ellipse
+description: "3.5.5 ellipse 2 m x 5 m at 0.3 rad/s, heading pi/2, model mode"
+seed: 0
+duration_s: 21.0
+initial_pose: [0.0, 0.0, 0.0]
+transient_s: 5.0
+trajectory:
+  type: ellipse
+  center: [0.0, 0.0]
+  radii: [2.0, 5.0]
+  omega_radps: 0.3
+  phase_rad: 0.0
+  heading_rad: 1.5707963                # pi/2
+controller: {type: adaptive, rate_hz: 100, feedback: truth, saturation: false}
