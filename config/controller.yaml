@@ -12,7 +12,7 @@ controller:
     rate_hz: 100.0
     kp: [1.43, 1.5, 2.5]        # Kp of (3.35), Table 3.1
     k: [50.0, 50.0, 30.0]       # K of (3.38); see above
-    gamma: 0.01                 # adaptation gain of (3.49) (Table 3.1's "Z")
+    gamma: 1000.0               # gamma' of (3.49); Table 3.1's Z = 0.01 adapts with a ~1e6 s time constant
     beta_band: [0.2, 5.0]       # beta_hat kept in [0.2, 5] x nominal r/k by projection
     beta_hat_initial_ratio: 1.0
     saturation: true            # false = the thesis's model mode, no actuator limits

@@ -26,7 +26,7 @@ from omniguide_core.params import ControllerGains, RobotParams
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, make_joint_state, make_odometry,
                                    msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
-from omniguide_ros.runtime import main_for
+from omniguide_ros.runtime import main_for, wall_timer
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -84,7 +84,7 @@ class ControllerNode(Node):
         self.pub_path = self.create_publisher(Path, "/controller/path", LATCHED)
         self.create_subscription(Odometry, FEEDBACK_TOPICS[p["feedback"]], self.on_feedback, RELIABLE)
         self.create_subscription(PoseStamped, "/goal_pose", self.on_goal, 10)
-        self.create_timer(0.05, self.watch_feedback)
+        wall_timer(self, 0.05, self.watch_feedback)
         self.get_logger().info(
             f"controller ready: {p['controller_type']} at {p['rate_hz']:g} Hz, feedback={p['feedback']} "
             f"({FEEDBACK_TOPICS[p['feedback']]}), K={list(self.gains.k)}, Kp={list(self.gains.kp)}, "

@@ -33,7 +33,7 @@ from omniguide_core.sopc import (ControlBit, DacCodec, Fault, QepUnwrapper, Regi
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
                                    make_odometry, time_to_sec)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
-from omniguide_ros.runtime import main_for
+from omniguide_ros.runtime import main_for, wall_timer
 
 from .register_server import RegisterServer
 
@@ -95,8 +95,8 @@ class BridgeNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/sim/wheel_states", self.on_wheel_states, RELIABLE)
         self.create_subscription(JointState, "/wheel_cmd", self.on_command, RELIABLE)
-        self.create_timer(WATCHDOG_TICK_S, self.on_watchdog_tick)
-        self.create_timer(1.0, self.publish_diagnostics)
+        wall_timer(self, WATCHDOG_TICK_S, self.on_watchdog_tick)
+        wall_timer(self, 1.0, self.publish_diagnostics)
         self.server = None
         if p["tcp_enabled"]:
             self.server = RegisterServer(self.registers, self.lock, p["tcp_host"], p["tcp_port"])

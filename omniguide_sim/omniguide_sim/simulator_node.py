@@ -28,7 +28,7 @@ from omniguide_core.pybullet_plant import PyBulletPlant
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
                                    make_odometry, sec_to_time, time_to_sec)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
-from omniguide_ros.runtime import main_for
+from omniguide_ros.runtime import main_for, wall_timer
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 ROBOT_DEFAULTS = RobotParams()
@@ -81,10 +81,10 @@ class SimulatorNode(Node):
         self.start_requested = p["autostart"]
         self.create_service(Trigger, "~/start", self.on_start)
         if p["mode"] == "lockstep":
-            self.create_timer(0.02, self.lockstep_watch)
+            wall_timer(self, 0.02, self.lockstep_watch)
         else:
-            self.create_timer(self.period / p["real_time_factor"], self.realtime_tick)
-        self.create_timer(1.0, self.publish_diagnostics)
+            wall_timer(self, self.period / p["real_time_factor"], self.realtime_tick)
+        wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"simulator ready: mode={p['mode']} physics {p['physics_rate_hz']:g} Hz, period {self.period * 1e3:g} ms, "
             f"mu={p['floor_mu']:g}, start pose {p['initial_pose']}")

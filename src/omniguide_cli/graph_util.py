@@ -5,6 +5,9 @@ Everything here talks to the live graph through rclpy only (no ros2cli, which ha
 from __future__ import annotations
 
 import importlib
+import os
+import signal
+import threading
 import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -15,6 +18,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 # Deep enough that a 1 kHz burst survives a one-second stall of the Python callback thread.
 DEFAULT_QOS_DEPTH = 1000
@@ -49,7 +53,17 @@ def message_class(type_name: str) -> type:
     rosidl_runtime_py is not among the wheels here, so this imports '<pkg>.msg' directly,
     which is what rosidl_runtime_py.utilities.get_message does as well.
     """
-    pkg, _, name = normalize_type(type_name).split("/")
+    full = normalize_type(type_name)
+    try:  # present on a full ROS 2 install, not among the wheels
+        from rosidl_runtime_py.utilities import get_message
+    except ImportError:
+        get_message = None
+    if get_message is not None:
+        try:
+            return get_message(full)
+        except (AttributeError, ModuleNotFoundError, ValueError) as exc:
+            raise GraphError(f"unknown message type {full}: {exc}") from exc
+    pkg, _, name = full.split("/")
     try:
         module = importlib.import_module(f"{pkg}.msg")
     except ImportError as exc:
@@ -107,31 +121,51 @@ def adapted_qos(node: Node, topic: str, depth: int = DEFAULT_QOS_DEPTH) -> QoSPr
 
 
 @contextmanager
-def cli_node(name: str, use_sim_time: bool = False, args: list[str] | None = None) -> Iterator[Node]:
-    """A node in its own rclpy context, shut down on exit.
+def stop_on_signals(signums: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)
+                    ) -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM while the block runs (the previous handlers come back after).
 
-    rclpy's signal handlers stay installed: SIGINT/SIGTERM shut the context down, which ends
-    ``spin_until`` so the verb can finish its work (e.g. finalize a bag) and exit 0.
+    The verbs poll it instead of relying on rclpy's handlers, which rclpy installs only for its
+    default context: a verb then finishes its work (e.g. finalizes a bag) and exits 0.
     """
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event  # signal handlers can only be set from the main thread
+        return
+    previous = {signum: signal.signal(signum, lambda *_: event.set()) for signum in signums}
+    try:
+        yield event
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+@contextmanager
+def cli_node(name: str, use_sim_time: bool = False, args: list[str] | None = None) -> Iterator[Node]:
+    """A node in its own rclpy context (no rclpy signal handlers), shut down on exit."""
     context = Context()
-    rclpy.init(args=args, context=context)
+    rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        node = rclpy.create_node(name, context=context, start_parameter_services=False,
+        # The pid keeps two CLI invocations from registering the same node name.
+        node = rclpy.create_node(f"{name}_{os.getpid()}", context=context, start_parameter_services=False,
                                  parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         yield node
     finally:
         if node is not None:
             try:
                 node.destroy_node()
-            except Exception:  # the context may already be shut down by a signal
+            except Exception:  # best effort: the process is on its way out
                 pass
         context.try_shutdown()
 
 
 def spin_until(node: Node, done: Callable[[], bool] = lambda: False,
                timeout_s: float | None = None) -> bool:
-    """Spin ``node`` until ``done()``, the timeout, or a signal. True if ``done()`` became true."""
+    """Spin ``node`` until ``done()``, the timeout, or its context shuts down.
+
+    True if ``done()`` became true.
+    """
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
     deadline = None if timeout_s is None else time.monotonic() + timeout_s

@@ -86,7 +86,8 @@ def graph_available() -> bool:
 def private_ros_env(domain_id: int | None = None) -> dict[str, str]:
     env = dict(os.environ)
     if domain_id is None:
-        domain_id = int(env.get("OMNIGUIDE_DOMAIN_ID", 0)) or random.Random(os.getpid()).randint(101, 200)
+        # 1..101 are the ids whose DDS ports stay clear of Linux's ephemeral range.
+        domain_id = int(env.get("OMNIGUIDE_DOMAIN_ID", 0)) or random.Random(os.getpid()).randint(51, 100)
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("OMNIGUIDE_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)
@@ -116,7 +117,6 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             **load_ros_params(cfg / "simulator.yaml", "simulator"),
             **_robot_dict(true_plant),
             "initial_pose": [float(v) for v in scenario.initial_pose],
-            "floor_mu": float(scenario.plant.floor_mu),
             "control_rate_hz": float(rate),
             "duration_s": float(scenario.duration_s),
             "mode": mode,
@@ -142,12 +142,14 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "scenario_file": str(scenario_file),
         },
     }
+    if scenario.plant.floor_mu is not None:
+        node_params["simulator"]["floor_mu"] = float(scenario.plant.floor_mu)
     node_params["controller"]["voltage_limit"] = float(ctrl.voltage_limit)
     node_params["simulator"]["voltage_limit"] = float(max(ctrl.voltage_limit, true_plant.voltage_limit)) \
         if ctrl.saturation else 1e6
     node_params["bridge"]["voltage_limit"] = float(ctrl.voltage_limit) if ctrl.saturation else 1e6
-    for params in node_params.values():
-        params["use_sim_time"] = True
+    for name, params in node_params.items():
+        params["use_sim_time"] = name != "simulator"   # the simulator is the clock
     return node_params
 
 
@@ -258,8 +260,12 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     began = time.monotonic()
     wall_run_s = 0.0
     try:
+        print(f"[omniguide] scenario {scenario.name}: starting {', '.join(graph.nodes)} "
+              f"(ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, {mode}); logs in {out / 'logs'}", flush=True)
         graph.start()
         supervisor.wait_for_nodes(timeout=STARTUP_TIMEOUT_S, check=graph.handle_deaths)
+        print(f"[omniguide] graph up after {time.monotonic() - began:.1f} s: running "
+              f"{scenario.duration_s:g} s of simulated time", flush=True)
         run_began = time.monotonic()
         supervisor.start_simulation()
         sim = graph.nodes["simulator"]

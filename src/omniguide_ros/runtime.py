@@ -48,6 +48,16 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     return code
 
 
+def wall_timer(node: Node, period_s: float, callback: Callable[[], None]):
+    """A timer on the steady (wall) clock, whatever use_sim_time says.
+
+    Watchdogs and lockstep timeouts must keep running when simulated time stands still (a
+    lockstep graph whose controller died does not advance /clock).
+    """
+    from rclpy.clock import Clock, ClockType
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def main_for(make_node: Callable[[], Node]) -> Callable[[], None]:
     """A console_scripts entry point for a node class."""
     def main() -> None:
