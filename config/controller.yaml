@@ -15,6 +15,7 @@ controller:
     gamma: 1000.0               # gamma' of (3.49); Table 3.1's Z = 0.01 adapts with a ~1e6 s time constant
     beta_band: [0.2, 5.0]       # beta_hat kept in [0.2, 5] x nominal r/k by projection
     beta_hat_initial_ratio: 1.0
+    adaptation_deadzone: 0.003  # no beta_hat update while |eta| < 3 mm/s: encoder noise would ratchet it up
     saturation: true            # false = the thesis's model mode, no actuator limits
     scenario_file: ""           # a scenario YAML with a trajectory; "" = hold position, follow /goal_pose
     goal_speed_mps: 0.2

@@ -6,7 +6,7 @@ description: "3.5.7 line experiment: V = 0.2 m/s at 45 deg from the origin, star
 seed: 1
 duration_s: 49.0
 initial_pose: [2.5, 1.0, 1.5707963]
-transient_s: 5.0
+transient_s: 15.0   # the catch-up from (2.5, 1.0) to the moving reference takes ~12 s at 24 V (see README)
 trajectory:
   type: line
   start: [0.0, 0.0]

@@ -16,4 +16,5 @@ trajectory:
   scale: 2.0
   omega_radps: 1.0
   heading_rad: 1.5707963                # pi/2
-controller: {type: adaptive, rate_hz: 100, feedback: truth, saturation: false}
+# The thesis simulates these with the non-adaptive law (3.38), at its 1 kHz ISR gains (3.5.1).
+controller: {type: backstepping, rate_hz: 1000, k: [278.57, 148.5, 37.5], kp: [1.43, 1.5, 2.5], feedback: truth, saturation: false}

@@ -14,4 +14,5 @@ trajectory:
   speed_mps: 0.1414214                  # |(0.1, 0.1)| m/s
   direction_rad: 0.7853982              # pi/4
   heading_rad: 0.7853982                # pi/4
-controller: {type: adaptive, rate_hz: 100, feedback: truth, saturation: false}
+# The thesis simulates these with the non-adaptive law (3.38), at its 1 kHz ISR gains (3.5.1).
+controller: {type: backstepping, rate_hz: 1000, k: [278.57, 148.5, 37.5], kp: [1.43, 1.5, 2.5], feedback: truth, saturation: false}

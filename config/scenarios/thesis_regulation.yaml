@@ -17,4 +17,5 @@ transient_s: 5.0
 trajectory:
   type: regulation
   goal: [0.0, 1.0, 1.5707963]           # n = 2: (cos pi/2, sin pi/2, pi/2)
-controller: {type: adaptive, rate_hz: 100, feedback: truth, saturation: false}
+# The thesis simulates these with the non-adaptive law (3.38), at its 1 kHz ISR gains (3.5.1).
+controller: {type: backstepping, rate_hz: 1000, k: [278.57, 148.5, 37.5], kp: [1.43, 1.5, 2.5], feedback: truth, saturation: false}

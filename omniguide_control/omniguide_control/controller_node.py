@@ -44,6 +44,7 @@ SCHEMA = {
     "k": list(GAINS.k),
     "gamma": GAINS.gamma,
     "beta_band": list(GAINS.beta_band),
+    "adaptation_deadzone": 0.003,
     "beta_hat_initial_ratio": 1.0,
     "saturation": True,
     "scenario_file": "",
@@ -64,7 +65,8 @@ class ControllerNode(Node):
         self.p = p
         self.nominal = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="controller")
         self.gains = ControllerGains(kp=tuple(p["kp"]), k=tuple(p["k"]), gamma=p["gamma"], rate_hz=p["rate_hz"],
-                                     beta_band=tuple(p["beta_band"]))
+                                     beta_band=tuple(p["beta_band"]),
+                                     adaptation_deadzone=p["adaptation_deadzone"])
         self.period = self.gains.period
         self.controller = make_controller(p["controller_type"], self.nominal, self.gains,
                                           voltage_limit=self.nominal.voltage_limit if p["saturation"] else None,

@@ -48,6 +48,13 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace, extra: list[str]) -> int:
+    from .report import print_summary, report_from_bag
+    metrics, files = report_from_bag(Path(args.bag), Path(args.out))
+    print_summary(metrics, files, Path(args.out))
+    return 0
+
+
 def _cmd_scenario_list(args: argparse.Namespace, extra: list[str]) -> int:
     from omniguide_core.scenario import list_scenarios
     for name in list_scenarios():
@@ -84,6 +91,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_scenario_run)
     p = scenario.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenario_list)
+
+    p = verbs.add_parser("report", help="metrics.json and pictures recomputed from a run's bag")
+    p.add_argument("bag")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_cmd_report)
+
+    from . import bag, run, topic
+    for module in (run, topic, bag):
+        module.add_parser(verbs)
     return parser
 
 

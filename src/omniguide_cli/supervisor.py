@@ -46,7 +46,7 @@ class Supervisor:
         names = set(self.node.get_node_names())
         missing = [n for n in self.expected_nodes if n not in names]
         if self.recorder is not None:
-            recorded = set(self.recorder.recorded_topics())
+            recorded = set(self.recorder.recording)
             missing += [t for t in self.expected_topics if t not in recorded]
         return missing
 

@@ -283,6 +283,7 @@ class AdaptiveBacksteppingController(BacksteppingController):
         self.beta_hat_initial = beta_hat_initial
         self.beta_hat = beta_hat_initial
         self._gamma = gains.gamma
+        self._deadzone_sq = gains.adaptation_deadzone ** 2
         fastest_gain = max(max(gains.k), max(gains.kp))     # the measure ControllerGains checks
         self._beta_stable_times_period = beta_nominal * STABILITY_LIMIT_KT / fastest_gain
         # R0# P = (R# P) / beta_nominal: the geometry part of the gain, without r/k
@@ -315,7 +316,11 @@ class AdaptiveBacksteppingController(BacksteppingController):
         return min(self.beta_max, self._beta_stable_times_period / dt)
 
     def _updated_estimate(self, beta_hat: float, eta: Vector3, bracket: Vector3, dt: float) -> float:
-        """Left-rectangle step of (3.49), projected onto the band. Phi = -bracket."""
+        """Left-rectangle step of (3.49), projected onto the band. Phi = -bracket.
+
+        Inside the dead zone (|eta| below gains.adaptation_deadzone) the estimate holds."""
+        if eta[0] * eta[0] + eta[1] * eta[1] + eta[2] * eta[2] < self._deadzone_sq:
+            return beta_hat
         rate = -self._gamma * (eta[0] * bracket[0] + eta[1] * bracket[1] + eta[2] * bracket[2])
         return min(max(beta_hat + dt * rate, self.beta_min), self.upper_bound(dt))
 

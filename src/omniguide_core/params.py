@@ -162,12 +162,19 @@ class ControllerGains:
     gamma: float = 1000.0    # gamma' of (3.49), see control.AdaptiveBacksteppingController
     rate_hz: float = 100.0
     beta_band: tuple[float, float] = (0.2, 5.0)
+    # (3.49) has the term eta^T (K + Kp) eta, which is never negative: measurement noise on the
+    # velocity (one encoder count per period is 1.3 mm/s at 100 Hz) would ratchet beta_hat up for
+    # ever. The classic robust-adaptive remedy is a dead zone: no update while |eta| is below the
+    # noise floor [m/s, rad/s]. 0 = the thesis's law as printed (right for the noise-free model);
+    # the graph's controller.yaml sets 3 mm/s for its encoder-derived velocities.
+    adaptation_deadzone: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kp", _vector3_positive("kp", self.kp))
         object.__setattr__(self, "k", _vector3_positive("k", self.k))
         _non_negative("gamma", self.gamma)
         _positive("rate_hz", self.rate_hz)
+        _non_negative("adaptation_deadzone", self.adaptation_deadzone)
         if not isinstance(self.beta_band, (list, tuple)) or len(self.beta_band) != 2:
             raise ParameterError(f"parameter 'beta_band' must be [low, high], got {self.beta_band!r}")
         low, high = (_positive("beta_band[0]", self.beta_band[0]),

@@ -48,7 +48,6 @@ def test_shipped_scenario_loads_and_its_route_fits_in_the_run(name, loaded):
     if math.isfinite(trajectory.duration):
         assert trajectory.duration <= scenario.duration_s           # the route completes
     assert 0.0 <= scenario.transient_s < scenario.duration_s
-    assert scenario.controller.type == "adaptive" and scenario.controller.rate_hz == 100.0
     pose, velocity, acceleration = trajectory.sample_many(np.linspace(0, scenario.duration_s, 101))
     assert np.all(np.isfinite(pose)) and np.all(np.isfinite(velocity)) and np.all(np.isfinite(acceleration))
 
@@ -57,6 +56,10 @@ def test_shipped_scenario_loads_and_its_route_fits_in_the_run(name, loaded):
 def test_thesis_simulations_run_in_model_mode_on_truth(name, loaded):
     assert loaded[name].controller.saturation is False
     assert loaded[name].controller.feedback == "truth"
+    # Section 3.5.2-3.5.6 simulate the non-adaptive law (3.38) with the gains of 3.5.1 at 1 kHz
+    controller = loaded[name].controller
+    assert controller.type == "backstepping" and controller.rate_hz == 1000.0
+    assert controller.k == (278.57, 148.5, 37.5) and controller.kp == (1.43, 1.5, 2.5)
 
 
 @pytest.mark.parametrize("name", REAL_RUNS)
@@ -64,6 +67,7 @@ def test_experiments_and_tour_run_with_limits_on_odometry(name, loaded):
     controller = loaded[name].controller
     assert controller.saturation is True and controller.voltage_limit == 24.0
     assert controller.feedback == "odom"
+    assert controller.type == "adaptive" and controller.rate_hz == 100.0
     np.testing.assert_allclose(loaded[name].zigbee.readers, READERS_M)
 
 
