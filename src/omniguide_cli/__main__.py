@@ -81,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
     p.set_defaults(func=_cmd_model_run)
+    from . import figures
+    figures.add_parser(model)
 
     scenario = verbs.add_parser("scenario", help="scenarios on the ROS graph").add_subparsers(dest="scenario_verb", required=True)
     p = scenario.add_parser("run", help="run the node graph on a scenario")

@@ -23,6 +23,7 @@ def isolated_ros_env(base: dict[str, str] | None = None) -> dict[str, str]:
     # Domain ids 1..100 are safe for Fast DDS ports; derive one from the pid unless one is forced.
     env.setdefault("OMNIGUIDE_TEST_DOMAIN_ID", str(1 + os.getpid() % 100))
     env["ROS_DOMAIN_ID"] = env["OMNIGUIDE_TEST_DOMAIN_ID"]
+    env["OMNIGUIDE_DOMAIN_ID"] = env["OMNIGUIDE_TEST_DOMAIN_ID"]   # graphs the tests start use it too
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_LOCALHOST_ONLY", None)
     return env
