@@ -1,0 +1,82 @@
+"""The closed-loop model runner: a scenario on the core dynamics, metrics and pictures, no ROS."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from omniguide_core.assembly import make_controller, make_goal_trajectory
+from omniguide_core.metrics import tracking_metrics
+from omniguide_core.params import ControllerGains, RobotParams
+from omniguide_core.runner import run_model_scenario, simulate
+from omniguide_core.scenario import load_scenario
+
+
+def test_model_run_writes_metrics_and_pictures(tmp_path):
+    metrics, files = run_model_scenario("experiment_via_points", tmp_path, ["duration_s=20"])
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written == metrics
+    for key in ("mean_cm", "std_cm", "rms_cm", "max_cm", "cross_track_mean_cm", "heading_rms_deg",
+                "transient_s", "vs_feedback_mean_cm"):
+        assert np.isfinite(written["tracking"][key])
+    assert written["run"]["mode"] == "model" and written["run"]["sim_duration_s"] == pytest.approx(19.99)
+    assert written["control"]["rate_hz"] == 100.0 and written["control"]["missed_periods"] == 0
+    png = tmp_path / "trajectory.png"
+    assert png in files and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    # on the no-slip model, odometry is exact to integration error: truth and feedback agree
+    assert written["tracking"]["mean_cm"] < 0.05
+    assert abs(written["tracking"]["mean_cm"] - written["tracking"]["vs_feedback_mean_cm"]) < 0.01
+
+
+@pytest.mark.parametrize("name, bound_cm", [("thesis_line", 0.01), ("thesis_circle", 0.05),
+                                             ("thesis_ellipse", 0.05)])
+def test_thesis_simulations_track_in_model_mode(name, bound_cm):
+    # Figures 3.6-3.8: (3.38) with the thesis's 1 kHz gains and no actuator limits
+    scenario = load_scenario(name)
+    record = simulate(scenario)
+    metrics = tracking_metrics(record, scenario.transient_s)
+    assert metrics["mean_cm"] < bound_cm
+    assert record.truth_pose.shape == (int(round(scenario.duration_s * 1000)), 3)
+
+
+def test_experiment_line_catch_up_saturates_then_tracks():
+    scenario = load_scenario("experiment_line")
+    record = simulate(scenario)
+    assert 0.1 < np.mean(record.saturated) < 0.4          # the catch-up from (2.5, 1.0) runs at +-24 V
+    assert np.max(np.abs(record.voltage)) <= 24.0 + 1e-9
+    after = tracking_metrics(record, 15.0)
+    assert after["mean_cm"] < 0.05
+    during = tracking_metrics(record, 1.0)
+    assert during["mean_cm"] > 10 * after["mean_cm"]
+
+
+def test_odom_feedback_matches_truth_feedback_on_the_no_slip_model():
+    truth = simulate(load_scenario("via_points_example", ["controller.feedback=truth", "duration_s=20"]))
+    odom = simulate(load_scenario("via_points_example", ["controller.feedback=odom", "duration_s=20"]))
+    assert np.max(np.abs(truth.truth_pose - odom.truth_pose)) < 1e-3
+
+
+def test_weak_motors_adaptive_is_no_worse_than_backstepping():
+    base = ["plant.k=0.009", "duration_s=30"]
+    adaptive = simulate(load_scenario("experiment_via_points", base + ["controller.type=adaptive"]))
+    fixed = simulate(load_scenario("experiment_via_points", base + ["controller.type=backstepping"]))
+    a, f = tracking_metrics(adaptive, 5.0)["mean_cm"], tracking_metrics(fixed, 5.0)["mean_cm"]
+    assert a <= f * 1.05
+    beta_true = RobotParams().with_overrides(motor_gain=0.009).beta
+    assert abs(adaptive.beta_hat[-1] - beta_true) < abs(adaptive.beta_hat[0] - beta_true)
+
+
+def test_controller_factory_refuses_an_unknown_type():
+    with pytest.raises(ValueError, match="controller type"):
+        make_controller("pid", RobotParams(), ControllerGains(), 24.0)
+
+
+def test_goal_trajectory_starts_later_and_ends_at_the_goal():
+    move = make_goal_trajectory([1.0, 2.0, 0.0], [2.0, 2.0, 1.0], start_time=5.0, speed_limit=0.2, accel_limit=0.1)
+    before = move.sample(4.0)
+    np.testing.assert_allclose(before.pose, [1.0, 2.0, 0.0], atol=1e-12)
+    end = move.sample(move.duration + 1.0)
+    np.testing.assert_allclose(end.pose, [2.0, 2.0, 1.0], atol=1e-9)
+    speeds = np.hypot(*move.sample_many(np.linspace(5.0, move.duration, 400))[1][:, :2].T)
+    assert np.max(speeds) <= 0.2 + 1e-9
