@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter, decompress, get_qos
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader, Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
@@ -132,12 +132,15 @@ def checkpoint(writer: Writer) -> None:
 class BagRecorder:
     """Records topics of the live graph into a rosbag2 bag (mcap or sqlite3).
 
-    The caller spins ``node``; the recorder adds a timer to it that re-polls the graph every
-    ``poll_period_s`` (topics that appear later are recorded from then on) and checkpoints the
-    bag. ``topics=None`` records every topic that has a publisher (hidden ones only with
-    ``include_hidden``). Each message is written with the time of ``clock`` (default: the node's
-    clock, so sim time when the node has use_sim_time) when its callback runs. Callbacks may run
-    on several threads: writes are serialized by a lock. Call ``stop()`` to finalize.
+    The caller spins ``node``; the recorder adds two steady-clock timers to it: one re-polls
+    the graph every ``poll_period_s`` (topics that appear later are recorded from then on, once
+    they have a publisher, with a QoS matching the publishers: latched topics arrive), one
+    checkpoints the bag every CHECKPOINT_PERIOD_S. ``topics=None`` records every topic (hidden
+    ones only with ``include_hidden``; ``exclude(topic) -> True`` skips one). Each message is
+    written with the time of ``clock`` when its callback runs: by default the node's clock, so
+    sim time when the node has use_sim_time, wall time otherwise; pass another rclpy Clock to
+    choose. Callbacks may run on several threads: writes are serialized by a lock. ``stop()``
+    finalizes the bag.
     """
 
     def __init__(self, node, out_dir: str | Path, topics: list[str] | None = None,
@@ -580,6 +583,13 @@ def bag_info(bag_dir: str | Path, recover: bool = True) -> BagInfo:
         raise FileNotFoundError(f"no bag directory {bag_dir}")
     report = recover_bag(bag_dir) if recover else None
     meta = _load_metadata(bag_dir)
+    try:
+        return _info_from_metadata(bag_dir, meta, report)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BagError(f"{bag_dir / 'metadata.yaml'} is not rosbag2 metadata: missing or bad {exc}") from exc
+
+
+def _info_from_metadata(bag_dir: Path, meta: dict, report: RecoveryReport | None) -> BagInfo:
     files = [Path(p).name for p in meta["relative_file_paths"]]
     count = int(meta["message_count"])
     start = int(meta["starting_time"]["nanoseconds_since_epoch"]) if count else 0
@@ -640,17 +650,20 @@ def read_messages(bag_dir: str | Path, topics: Iterable[str] | None = None,
     Every requested topic is a key, with an empty list when the bag has none of it;
     ``topics=None`` reads all. A bag without metadata.yaml is recovered first (see recover_bag).
     """
-    from rosbags.highlevel import AnyReader
+    from rosbags.highlevel import AnyReader, AnyReaderError
     bag_dir = Path(bag_dir)
     if recover and bag_dir.is_dir():
         recover_bag(bag_dir)
     wanted = None if topics is None else [normalize_topic(t) for t in topics]
     result: dict[str, list[tuple[int, object]]] = {t: [] for t in (wanted or [])}
-    with AnyReader([bag_dir]) as reader:
-        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for connection, timestamp, raw in reader.messages(connections=connections):
-            msg = reader.deserialize(raw, connection.msgtype)
-            result.setdefault(connection.topic, []).append((timestamp, msg))
+    try:
+        with AnyReader([bag_dir]) as reader:
+            connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            for connection, timestamp, raw in reader.messages(connections=connections):
+                msg = reader.deserialize(raw, connection.msgtype)
+                result.setdefault(connection.topic, []).append((timestamp, msg))
+    except (AnyReaderError, ReaderError) as exc:
+        raise BagError(f"cannot read bag {bag_dir}: {exc}") from exc
     return result
 
 
@@ -762,8 +775,9 @@ def play_bag(node, bag_dir: str | Path, *, rate: float = 1.0, clock_hz: float | 
     ``clock_hz``: also publish /clock (rosgraph_msgs/Clock) from the bag's log times, before each
     message and at this rate in between (a /clock recorded in the bag is then not replayed).
     ``delay_s`` / ``wait_for_subscribers_s`` give discovery time before the first message (the
-    latter ends early once every topic has ``min_subscribers`` subscribers). Stops when ``running()`` turns
-    false (default: while the node's context is ok). Returns the messages published per topic.
+    latter ends early once every topic has ``min_subscribers`` subscribers). Stops when
+    ``running()`` turns false (default: while the node's context is ok). Returns the messages
+    published per topic.
     """
     if not rate > 0:
         raise BagError(f"rate must be > 0, got {rate}")
@@ -775,7 +789,12 @@ def play_bag(node, bag_dir: str | Path, *, rate: float = 1.0, clock_hz: float | 
     recover_bag(bag_dir)
     running = running or node.context.ok
     wanted = None if topics is None else {normalize_topic(t) for t in topics}
-    with Reader(bag_dir) as reader:
+    try:
+        reader = Reader(bag_dir)
+        reader.open()
+    except ReaderError as exc:
+        raise BagError(f"cannot read bag {bag_dir}: {exc}") from exc
+    try:
         player = _Player(node, reader, wanted, rate, clock_hz, qos_depth)
         if wanted is not None and (unknown := wanted - set(player.publishers)):
             raise BagError(f"topics not in the bag: {', '.join(sorted(unknown))}")
@@ -784,12 +803,15 @@ def play_bag(node, bag_dir: str | Path, *, rate: float = 1.0, clock_hz: float | 
                               running)
         while player.play_once(reader, running) and loop and running():
             pass
-        for publisher in player.all_publishers():
-            try:
-                publisher.wait_for_all_acked(_duration(2.0))
-            except Exception:  # context shut down by a signal
-                pass
-        return dict(player.counts)
+    finally:
+        reader.close()
+    # Reliable delivery of the last messages before the publishers go away with the process.
+    for publisher in player.all_publishers():
+        try:
+            publisher.wait_for_all_acked(_duration(2.0))
+        except Exception:  # context shut down by a signal
+            pass
+    return dict(player.counts)
 
 
 def _duration(seconds: float):

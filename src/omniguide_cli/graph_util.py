@@ -92,14 +92,24 @@ def wait_for_topic_type(node: Node, topic: str, timeout_s: float) -> str:
         time.sleep(GRAPH_POLL_S)
 
 
-def wait_for_graph(node: Node, settle_s: float) -> dict[str, list[str]]:
-    """Topics and types after discovery had ``settle_s`` to run (a fresh node sees nothing yet)."""
-    deadline = time.monotonic() + settle_s
-    seen = topic_types(node)
-    while time.monotonic() < deadline:
+def other_nodes(node: Node) -> list[str]:
+    own = node.get_fully_qualified_name()
+    return [n for n in node.get_node_names_and_namespaces()
+            if "/".join(x.strip("/") for x in (n[1], n[0]) if x.strip("/")) != own.strip("/")]
+
+
+def wait_for_graph(node: Node, settle_s: float, patience_s: float = 3.0) -> dict[str, list[str]]:
+    """Topics and types after discovery had ``settle_s`` to run (a fresh node sees nothing yet).
+
+    While no other node has been discovered, wait up to ``patience_s`` longer: Fast DDS may
+    only answer a newcomer at its next periodic announcement, seconds later.
+    """
+    start = time.monotonic()
+    while True:
+        elapsed = time.monotonic() - start
+        if elapsed >= settle_s and (other_nodes(node) or elapsed >= settle_s + patience_s):
+            return topic_types(node)
         time.sleep(GRAPH_POLL_S)
-        seen = topic_types(node)
-    return seen
 
 
 def adapted_qos(node: Node, topic: str, depth: int = DEFAULT_QOS_DEPTH) -> QoSProfile:

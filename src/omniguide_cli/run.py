@@ -26,15 +26,14 @@ class RunError(GraphError):
 
 def package_prefix(package: str) -> Path:
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix, get_packages_with_prefixes
+    if not os.environ.get("AMENT_PREFIX_PATH"):
+        raise RunError(f"cannot look up package '{package}': AMENT_PREFIX_PATH is not set "
+                       "(source install/setup.sh; ./omniguide does it)")
     try:
         return Path(get_package_prefix(package))
     except (PackageNotFoundError, ValueError):
-        known = sorted(get_packages_with_prefixes())
-        close = difflib.get_close_matches(package, known, n=3)
+        close = difflib.get_close_matches(package, sorted(get_packages_with_prefixes()), n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else ""
-        where = os.environ.get("AMENT_PREFIX_PATH")
-        if not where:
-            hint += " (AMENT_PREFIX_PATH is empty: source install/setup.sh)"
         raise RunError(f"package '{package}' not found{hint}") from None
 
 

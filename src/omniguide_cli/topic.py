@@ -247,6 +247,22 @@ def _endpoint_lines(info) -> list[str]:
             "QoS profile:", *_qos_lines(info.qos_profile), ""]
 
 
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+
+
+def wait_for_endpoints(node, topic: str, timeout_s: float) -> None:
+    """Until ``topic`` is in the graph and its endpoints' node names are known (they come from
+    a separate discovery message, a little after the endpoints), or the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if topic in topic_types(node):
+            endpoints = [*node.get_publishers_info_by_topic(topic),
+                         *node.get_subscriptions_info_by_topic(topic)]
+            if all(e.node_name != UNKNOWN_NODE_NAME for e in endpoints):
+                return
+        time.sleep(0.05)
+
+
 def topic_info_text(node, topic: str, verbose: bool) -> str:
     types = topic_types(node).get(topic)
     if not types:
@@ -269,11 +285,10 @@ def topic_info_text(node, topic: str, verbose: bool) -> str:
 def _cmd_info(args: argparse.Namespace, extra: list[str]) -> int:
     topic = normalize_topic(args.topic)
     with cli_node("omniguide_topic_info") as node:
-        deadline = time.monotonic() + args.timeout
-        while topic not in topic_types(node) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_for_endpoints(node, topic, args.timeout)
         # Discovery of one endpoint of a process comes with the others within a few tens of ms.
         time.sleep(args.settle)
+        wait_for_endpoints(node, topic, args.timeout)
         print(topic_info_text(node, topic, args.verbose))
     return 0
 
@@ -323,8 +338,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = verbs.add_parser("info", help="type, publisher and subscription counts of a topic")
     p.add_argument("topic")
     p.add_argument("-v", "--verbose", action="store_true", help="list the endpoints and their QoS")
-    p.add_argument("--timeout", type=_positive_float, default=2.0,
-                   help="seconds to wait for the topic to appear (default 2)")
+    p.add_argument("--timeout", type=_positive_float, default=5.0,
+                   help="seconds to wait for the topic to appear (default 5)")
     p.add_argument("--settle", type=float, default=0.3, help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_info)
     return topic
