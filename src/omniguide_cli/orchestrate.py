@@ -239,6 +239,11 @@ def _start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected
     return Supervisor(bag_dir, expected_nodes)
 
 
+def _raise_keyboard_interrupt(signum, frame) -> None:
+    """SIGTERM stops a run the way Ctrl-C does: the graph is stopped and the bag finalized."""
+    raise KeyboardInterrupt
+
+
 def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
                        mode: str | None = None, restart_policy: str = "stop") -> tuple[dict, list[Path]]:
     """Run the node graph on a scenario; write out/metrics.json, pictures, logs and out/bag."""
@@ -256,6 +261,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         shutil.rmtree(bag_dir)
     graph = Graph(out, params_file, env, restart_policy=restart_policy)
     supervisor = _start_gate_and_recorder(env, bag_dir, list(graph.nodes))
+    previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     interrupted = False
     began = time.monotonic()
     wall_run_s = 0.0
@@ -282,6 +288,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         supervisor.settle(0.3)
         exit_codes = graph.stop()
         supervisor.close()
+        signal.signal(signal.SIGTERM, previous_sigterm)
         (out / "exit_codes.json").write_text(json.dumps({"exit_codes": exit_codes, "events": graph.events}, indent=2))
     if interrupted:
         raise KeyboardInterrupt
