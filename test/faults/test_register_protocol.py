@@ -1,0 +1,178 @@
+"""Fuzzing the SoPC register protocol (the bridge's lwIP-style TCP socket of Section 4.2).
+
+Two layers: the frame handler (omniguide_core.sopc.handle_request) takes 100 000 hypothesis
+inputs and must answer every one with a well-formed 9-byte response carrying a documented code;
+the socket server (omniguide_fpga_bridge.register_server) takes malformed frames, split
+frames, half-open connections and more clients than it admits, and must neither crash nor hang.
+"""
+from __future__ import annotations
+
+import socket
+import struct
+import threading
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from omniguide_core.sopc import (MAGIC, OP_READ, OP_WRITE, RESPONSE_LENGTH, ErrorCode, RegisterMap, Request,
+                                 decode_response, encode_request, handle_request)
+from omniguide_fpga_bridge.register_server import RegisterServer
+
+DOCUMENTED_CODES = {int(c) for c in ErrorCode}
+OFFSETS = [r.offset for r in RegisterMap().registers]
+
+
+def near_valid_frames():
+    """Frames that are right in most fields and wrong in one: where parsers break."""
+    op = st.sampled_from([OP_READ, OP_WRITE, 0, 3, 0x81, 0xFF])
+    offset = st.one_of(st.sampled_from(OFFSETS), st.integers(0, 0x100), st.integers(0, 2**32 - 1))
+    value = st.integers(0, 2**32 - 1)
+    magic = st.sampled_from([MAGIC, b"OX", b"\x00\x00", b"GO"])
+    tail = st.binary(max_size=3)
+    return st.builds(lambda m, o, s, off, v, t, cut: (m + struct.pack("<BBII", o, s, off, v) + t)[:cut],
+                     magic, op, st.integers(0, 255), offset, value, tail, st.integers(0, 16))
+
+
+@settings(max_examples=100_000, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+@given(frame=st.one_of(st.binary(max_size=24), near_valid_frames()))
+def test_every_frame_gets_a_documented_answer(frame):
+    registers = RegisterMap()
+    response = handle_request(registers, frame)
+    assert len(response) == RESPONSE_LENGTH and response[:2] == MAGIC
+    status = response[4]
+    assert status in DOCUMENTED_CODES
+    if status == ErrorCode.OK:
+        # only a well-formed frame is ever answered OK
+        assert frame[:2] == MAGIC and len(frame) == (8 if frame[2] == OP_READ else 12)
+
+
+@pytest.fixture
+def server():
+    registers = RegisterMap()
+    srv = RegisterServer(registers, threading.Lock(), "127.0.0.1", 0, idle_timeout_s=1.0, max_clients=4)
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+def _connect(server) -> socket.socket:
+    conn = socket.create_connection(server.address, timeout=2.0)
+    conn.settimeout(2.0)
+    return conn
+
+
+def _exchange(conn: socket.socket, frame: bytes) -> bytes:
+    conn.sendall(frame)
+    data = b""
+    while len(data) < RESPONSE_LENGTH:
+        chunk = conn.recv(RESPONSE_LENGTH - len(data))
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def test_server_binds_to_loopback_by_default(server):
+    assert server.address[0] == "127.0.0.1"
+
+
+def test_reads_writes_and_refusals_over_tcp(server):
+    with _connect(server) as conn:
+        ident = decode_response(_exchange(conn, encode_request(Request(OP_READ, 1, 0x00))))
+        assert ident.status == ErrorCode.OK and ident.value == 0x4F4D4E49 and ident.seq == 1
+        read_only = decode_response(_exchange(conn, encode_request(Request(OP_WRITE, 2, 0x10, 5))))
+        assert read_only.status == ErrorCode.READ_ONLY
+        unaligned = decode_response(_exchange(conn, encode_request(Request(OP_READ, 3, 0x02))))
+        assert unaligned.status == ErrorCode.UNALIGNED
+        out_of_map = decode_response(_exchange(conn, encode_request(Request(OP_READ, 4, 0x400))))
+        assert out_of_map.status == ErrorCode.OUT_OF_MAP
+        too_wide = decode_response(_exchange(conn, encode_request(Request(OP_WRITE, 5, 0x20, 1 << 12))))
+        assert too_wide.status == ErrorCode.VALUE_TOO_WIDE
+        ok = decode_response(_exchange(conn, encode_request(Request(OP_WRITE, 6, 0x20, 1000))))
+        assert ok.status == ErrorCode.OK and ok.value == 1000
+    # a frame split over many TCP segments is reassembled
+    with _connect(server) as conn:
+        frame = encode_request(Request(OP_READ, 7, 0x04))
+        for byte in frame[:-1]:
+            conn.sendall(bytes([byte]))
+            time.sleep(0.002)
+        assert decode_response(_exchange(conn, frame[-1:])).status == ErrorCode.OK
+
+
+def test_garbage_gets_an_error_and_the_server_keeps_serving(server):
+    for garbage in (b"HELLO WORLD!", b"OG\x07\x00\x00\x00\x00\x00", b"\xff" * 64):
+        with _connect(server) as conn:
+            response = _exchange(conn, garbage)
+            assert len(response) == RESPONSE_LENGTH and response[4] in (ErrorCode.BAD_MAGIC, ErrorCode.BAD_OP)
+            assert conn.recv(1) == b""        # the stream cannot be re-synchronised: closed
+    with _connect(server) as conn:
+        assert decode_response(_exchange(conn, encode_request(Request(OP_READ, 9, 0x00)))).status == ErrorCode.OK
+
+
+def test_half_open_clients_are_dropped_and_do_not_block_others(server):
+    stalled = [_connect(server) for _ in range(3)]
+    for conn in stalled:
+        conn.sendall(MAGIC + b"\x01")          # half a frame, then silence
+    with _connect(server) as conn:             # the fourth slot still answers at once
+        started = time.monotonic()
+        assert decode_response(_exchange(conn, encode_request(Request(OP_READ, 1, 0x00)))).status == ErrorCode.OK
+        assert time.monotonic() - started < 0.5
+    time.sleep(1.5)                            # idle_timeout_s = 1: the stalled ones are gone
+    for conn in stalled:
+        assert conn.recv(16) == b""
+        conn.close()
+
+
+def test_more_clients_than_slots_are_refused_not_queued(server):
+    held = [_connect(server) for _ in range(4)]
+    for i, conn in enumerate(held):
+        assert decode_response(_exchange(conn, encode_request(Request(OP_READ, i, 0x00)))).status == ErrorCode.OK
+    with _connect(server) as extra:
+        extra.sendall(encode_request(Request(OP_READ, 9, 0x00)))
+        assert extra.recv(16) == b""           # closed without an answer
+    for conn in held:
+        conn.close()
+
+
+def test_many_clients_fuzzing_at_once_never_crash_or_hang(server):
+    import random
+    errors: list[str] = []
+    answered = [0]
+    refused = [0]
+    lock = threading.Lock()
+
+    def client(seed: int) -> None:
+        rng = random.Random(seed)
+        for _ in range(25):
+            try:
+                with _connect(server) as conn:
+                    for _ in range(rng.randint(1, 20)):
+                        op = rng.choice([OP_READ, OP_WRITE])
+                        frame = encode_request(Request(op, rng.randrange(256), rng.choice(OFFSETS + [0x3, 0x999]),
+                                                       rng.randrange(2**32) if op == OP_WRITE else None))
+                        response = _exchange(conn, frame)
+                        if response == b"":
+                            with lock:
+                                refused[0] += 1      # all slots taken: closed without an answer
+                            break
+                        if len(response) != RESPONSE_LENGTH or response[4] not in DOCUMENTED_CODES:
+                            errors.append(f"bad response {response!r}")
+                        with lock:
+                            answered[0] += 1
+            except ConnectionError:
+                pass                       # refused beyond max_clients: allowed
+            except socket.timeout:
+                errors.append("hang: no answer within 2 s")
+
+    threads = [threading.Thread(target=client, args=(s,)) for s in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not any(t.is_alive() for t in threads), "a client thread hung"
+    assert errors == []
+    assert answered[0] > 500 and refused[0] < 8 * 25
+    with _connect(server) as conn:           # and it still serves
+        assert decode_response(_exchange(conn, encode_request(Request(OP_READ, 1, 0x00)))).status == ErrorCode.OK
