@@ -17,6 +17,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -31,6 +32,8 @@ from omniguide_ros.params import declare_and_read, require_choice, require_posit
 from omniguide_ros.runtime import main_for, wall_timer
 
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+FINAL_ACK_TIMEOUT_S = 1.0
+MAX_CATCH_UP_PERIODS = 5
 ROBOT_DEFAULTS = RobotParams()
 SCHEMA = {
     **{name: getattr(ROBOT_DEFAULTS, name) for name in RobotParams.__dataclass_fields__},
@@ -83,7 +86,7 @@ class SimulatorNode(Node):
         if p["mode"] == "lockstep":
             wall_timer(self, 0.02, self.lockstep_watch)
         else:
-            wall_timer(self, self.period / p["real_time_factor"], self.realtime_tick)
+            wall_timer(self, self.period / p["real_time_factor"] / 2.0, self.realtime_tick)
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"simulator ready: mode={p['mode']} physics {p['physics_rate_hz']:g} Hz, period {self.period * 1e3:g} ms, "
@@ -141,6 +144,10 @@ class SimulatorNode(Node):
         self.get_logger().info(f"scenario duration reached at t={self.sim_time:.3f} s; "
                                f"missed periods {self.counters['missed_periods']}")
         self.publish_diagnostics()
+        # The final period must reach the bridge before this participant leaves: a reliable
+        # sample published just before shutdown is otherwise lost for some readers at random.
+        for publisher in (self.pub_clock, self.pub_wheels, self.pub_truth):
+            publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S))
         # Leave the graph: the orchestrator waits for this node to exit with 0.
         self.context.try_shutdown()
 
@@ -177,15 +184,21 @@ class SimulatorNode(Node):
             self.publish_period()
 
     def realtime_tick(self) -> None:
+        """Advance as many periods as wall time (x real_time_factor) says are due, at most a few:
+        a timer alone drifts slow by the step's own cost."""
         if self.finished:
             return
         if self.awaiting_since is None:
             if not self.ready_to_start():
                 return
             self.publish_period()
-            self.awaiting_since = time.monotonic()
+            self.awaiting_since = self.realtime_origin = time.monotonic()
             return
-        self.advance(self.voltage)
+        due = int((time.monotonic() - self.realtime_origin) * self.p["real_time_factor"] / self.period)
+        for _ in range(min(due - self.period_index, MAX_CATCH_UP_PERIODS)):
+            self.advance(self.voltage)
+            if self.finished:
+                return
 
     def publish_diagnostics(self) -> None:
         status = DiagnosticStatus(name="omniguide_sim: simulator", hardware_id="pybullet",

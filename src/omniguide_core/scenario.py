@@ -419,7 +419,10 @@ def scenarios_dir() -> Path:
         return Path(os.environ["OMNIGUIDE_CONFIG_DIR"]) / "scenarios"
     if os.environ.get("OMNIGUIDE_ROOT"):
         return Path(os.environ["OMNIGUIDE_ROOT"]) / "config" / "scenarios"
-    return Path(__file__).resolve().parents[2] / "config" / "scenarios"
+    source_tree = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+    if source_tree.is_dir():
+        return source_tree
+    return Path.cwd() / "config" / "scenarios"   # an installed copy, run from the workspace root
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
