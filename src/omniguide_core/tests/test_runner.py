@@ -80,3 +80,16 @@ def test_goal_trajectory_starts_later_and_ends_at_the_goal():
     np.testing.assert_allclose(end.pose, [2.0, 2.0, 1.0], atol=1e-9)
     speeds = np.hypot(*move.sample_many(np.linspace(5.0, move.duration, 400))[1][:, :2].T)
     assert np.max(speeds) <= 0.2 + 1e-9
+
+
+def test_regulation_and_cardioid_converge_on_the_model():
+    # Figure 3.5: every goal of the 1 m circle is reached; Figure 3.9: the cardioid's 4 m start
+    # offset decays at rate Kp and is gone by the end of the lap
+    regulation = load_scenario("thesis_regulation")
+    record = simulate(regulation)
+    goal = np.array(regulation.trajectory.params["goal"])
+    assert np.hypot(*(record.truth_pose[-1, :2] - goal[:2])) < 1e-5
+    cardioid = simulate(load_scenario("thesis_cardioid"))
+    error = np.hypot(*(cardioid.truth_pose[:, :2] - cardioid.reference_pose[:, :2]).T)
+    assert error[0] > 3.9 and error[-1] < 1e-3
+    assert np.all(np.diff(error[len(error) // 2:]) < 1e-4)    # no growth in the second half
