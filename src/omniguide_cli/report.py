@@ -120,23 +120,30 @@ def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path) -> tuple[d
     return metrics, [out / "metrics.json", *files]
 
 
+def _fmt(value) -> str:
+    """Numbers for people: 4 significant digits."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
 def print_summary(metrics: dict, files: list[Path], out: Path) -> None:
     tracking = metrics.get("tracking", {})
     control = metrics.get("control", {})
     run = metrics.get("run", {})
     scenario = metrics.get("scenario", {})
     print(f"scenario {scenario.get('name')} ({scenario.get('controller')}, feedback {scenario.get('feedback')}, "
-          f"mode {run.get('mode')})")
-    print(f"  tracking vs ground truth: mean {tracking.get('mean_cm')} cm, std {tracking.get('std_cm')} cm, "
-          f"rms {tracking.get('rms_cm')} cm, max {tracking.get('max_cm')} cm, cross-track mean "
-          f"{tracking.get('cross_track_mean_cm')} cm, heading rms {tracking.get('heading_rms_deg')} deg "
-          f"(after {tracking.get('transient_s')} s)")
-    print(f"  vs the controller's own feedback: mean {tracking.get('vs_feedback_mean_cm')} cm")
-    print(f"  control: {control.get('rate_hz')} Hz (achieved {control.get('achieved_rate_hz')}), missed periods "
-          f"{control.get('missed_periods')}, saturated {control.get('saturated_fraction')}, beta_hat "
-          f"{control.get('beta_hat_final')} (true {control.get('beta_true')})")
+          f"mode {_fmt(run.get('mode'))})")
+    print(f"  tracking vs ground truth: mean {_fmt(tracking.get('mean_cm'))} cm, std {_fmt(tracking.get('std_cm'))} cm, "
+          f"rms {_fmt(tracking.get('rms_cm'))} cm, max {_fmt(tracking.get('max_cm'))} cm, cross-track mean "
+          f"{_fmt(tracking.get('cross_track_mean_cm'))} cm, heading rms {_fmt(tracking.get('heading_rms_deg'))} deg "
+          f"(after {_fmt(tracking.get('transient_s'))} s)")
+    print(f"  vs the controller's own feedback: mean {_fmt(tracking.get('vs_feedback_mean_cm'))} cm")
+    print(f"  control: {_fmt(control.get('rate_hz'))} Hz (achieved {_fmt(control.get('achieved_rate_hz'))}), missed periods "
+          f"{_fmt(control.get('missed_periods'))}, saturated {_fmt(control.get('saturated_fraction'))}, beta_hat "
+          f"{_fmt(control.get('beta_hat_final'))} (true {_fmt(control.get('beta_true'))})")
     if "localization" in metrics:
         loc = metrics["localization"]
-        print("  localization: " + ", ".join(f"{k} {v}" for k, v in sorted(loc.items())))
-    print(f"  run: {run.get('sim_duration_s')} s simulated in {run.get('wall_s')} s wall (rtf {run.get('rtf')})")
+        print("  localization: " + ", ".join(f"{k} {_fmt(v)}" for k, v in sorted(loc.items())))
+    print(f"  run: {_fmt(run.get('sim_duration_s'))} s simulated in {_fmt(run.get('wall_s'))} s wall (rtf {_fmt(run.get('rtf'))})")
     print(f"  wrote {len(files)} files to {out}: " + ", ".join(p.name for p in files))
