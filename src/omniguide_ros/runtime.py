@@ -12,9 +12,11 @@ from typing import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 EXIT_CONFIG_ERROR = 2
+RCLError = _rclpy.RCLError
 
 
 class ConfigError(ValueError):
@@ -22,7 +24,11 @@ class ConfigError(ValueError):
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if args is None else args)
+    try:
+        rclpy.init(args=sys.argv if args is None else args)
+    except RCLError as exc:  # --ros-args rcl cannot parse, e.g. a missing or malformed --params-file
+        print(f"[FATAL] configuration error: {exc}", file=sys.stderr, flush=True)
+        return EXIT_CONFIG_ERROR
     node: Node | None = None
     code = 0
     try:

@@ -1,0 +1,371 @@
+"""Faults on the ROS 2 graph: bad commands, bad parameters, a dead controller, the register socket.
+
+* f: the simulator and the bridge run in lockstep with a scripted stand-in for the controller (a
+  probe node answering every /odom with the next command of a script that mixes good volts
+  with NaN, inf, wrong-length and absurd ones); node start-ups with broken parameter files.
+* g: the whole graph runs; the controller is SIGKILLed mid-run.
+* h: the bridge's TCP register socket, on the bridge of f.
+
+Measured numbers are printed (pytest -s) with the prefix "[faults]".
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import graph_helpers as gh  # noqa: E402
+
+pytestmark = [pytest.mark.ros]
+
+VOLTAGE_LIMIT = 24.0
+DAC_LSB = 2 * VOLTAGE_LIMIT / 4096
+WATCHDOG_S = 0.1
+WATCHDOG_SLACK_S = 0.1           # scheduling slack allowed on a loaded 2-core machine (measured: ~10 ms)
+GOOD = [1.5, -1.5, 1.5, -1.5]
+NAN, INF = float("nan"), float("inf")
+# One command per period; every refused one is followed by a good one (which re-arms the
+# watchdog the refusal tripped, clearing the latched faults). The script ends with absurd volts
+# then NaN, so the faults of both (and the clamped DAC codes) are still there to read at the end.
+SCRIPT = [
+    ("good", GOOD), ("nan", [NAN, 1.0, 1.0, 1.0]),
+    ("good", GOOD), ("inf", [1.0, INF, 1.0, 1.0]),
+    ("good", GOOD), ("-inf", [1.0, 1.0, -INF, 1.0]),
+    ("good", GOOD), ("short", [1.0, 1.0, 1.0]),
+    ("good", GOOD), ("long", [1.0, 1.0, 1.0, 1.0, 1.0]),
+    ("good", GOOD), ("empty", []),
+    ("good", GOOD), ("absurd", [1e6, -1e6, 1e6, -1e6]),
+    ("good", GOOD), ("absurd", [-1e6, 1e6, -1e6, 1e6]),
+    ("nan", [NAN, NAN, NAN, NAN]),
+]
+REFUSED = {"nan", "inf", "-inf", "short", "long", "empty"}
+NODE_START_TIMEOUT_S = 90.0    # generous: the machine may be shared
+
+
+def report(line: str) -> None:
+    print(f"[faults] {line}", flush=True)
+
+
+def joint_state(stamp, effort):
+    from sensor_msgs.msg import JointState
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = ["wheel_1", "wheel_2", "wheel_3", "wheel_4"]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+class ScriptedController:
+    """Answers each new /odom period with the next command of ``script``, then falls silent."""
+
+    def __init__(self, probe: gh.Probe, script) -> None:
+        from nav_msgs.msg import Odometry
+        from sensor_msgs.msg import JointState
+        self.script = list(script)
+        self.sent: list[tuple[float, str, list[float]]] = []
+        self.answered: set[float] = set()
+        self.finished_at: float | None = None   # wall time of the last command
+        self.pub = probe.publisher("/wheel_cmd", JointState)
+        probe.on("/odom", Odometry, self.on_odom)
+
+    def on_odom(self, msg) -> None:
+        stamp = gh.stamp_s(msg)
+        if stamp in self.answered or len(self.sent) >= len(self.script):
+            return
+        self.answered.add(stamp)
+        kind, effort = self.script[len(self.sent)]
+        self.pub.publish(joint_state(msg.header.stamp, effort))
+        self.sent.append((stamp, kind, effort))
+        if self.done:
+            self.finished_at = time.monotonic()
+
+    @property
+    def done(self) -> bool:
+        return len(self.sent) == len(self.script)
+
+
+# ------------------------------------------------------------------------------------------
+# The simulator + bridge rig, driven by the scripted controller (f and h)
+# ------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def rig(ros_domain, ros_env, tmp_path_factory):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    out = tmp_path_factory.mktemp("sopc_rig")
+    params_file, params = gh.scenario_params_file(
+        "experiment_line", out, edits={"simulator": {"duration_s": 0.0, "autostart": False}})
+    assert params["bridge"]["voltage_limit"] == VOLTAGE_LIMIT
+    with gh.quiet_domain(ros_domain) as domain, gh.Probe(domain) as probe:
+        env = dict(ros_env, ROS_DOMAIN_ID=str(domain))
+        for topic, msg_type in (("/sim/motor_voltage", JointState), ("/diagnostics", DiagnosticArray),
+                                ("/odom", Odometry)):
+            probe.record(topic, msg_type)
+        controller = ScriptedController(probe, SCRIPT)
+        with gh.Nodes(out, params_file, env, ["simulator", "bridge"]) as nodes:
+            probe.wait_for_nodes(["simulator", "bridge"], NODE_START_TIMEOUT_S)
+            probe.wait_for_publishers("/clock", 1)
+            assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
+            probe.wait_for_subscribers("/wheel_cmd", 1)
+            probe.wait_for_subscribers("/sim/wheel_states", 1)
+            probe.wait_for_publishers("/odom", 1)
+            probe.wait_for_publishers("/sim/motor_voltage", 1)
+            assert probe.call_trigger("/simulator/start").success
+            gh.wait_for(lambda: controller.done, 30.0, "the scripted commands to go out")
+            # The silent end trips the watchdog (within ~0.1 s) and the sim runs on at 0 V: wait
+            # for a /diagnostics round (1 Hz) of both nodes from after that.
+            settled = controller.finished_at + 0.5
+            for name in ("omniguide_fpga_bridge", "omniguide_sim"):
+                gh.wait_for(lambda: gh.diagnostic_values(
+                    [(w, m) for w, m in probe.received("/diagnostics") if w > settled], name), 10.0,
+                    f"/diagnostics of {name}")
+            nodes.assert_alive()
+            yield probe, controller, nodes
+
+
+def motor_voltages(probe: gh.Probe) -> dict[float, list[np.ndarray]]:
+    by_stamp: dict[float, list[np.ndarray]] = {}
+    for _, msg in probe.received("/sim/motor_voltage"):
+        by_stamp.setdefault(gh.stamp_s(msg), []).append(np.asarray(msg.effort, dtype=float))
+    return by_stamp
+
+
+def test_f_refused_and_absurd_commands_never_reach_the_sim(rig):
+    probe, controller, nodes = rig
+    voltages = motor_voltages(probe)
+    every = [v for values in voltages.values() for v in values]
+    peak = max(float(np.max(np.abs(v))) for v in every)
+    report(f"f {len(every)} /sim/motor_voltage messages, peak |v| {peak:.4f} V, "
+           f"{sum(k in REFUSED for _, k, _ in controller.sent)} refused and "
+           f"{sum(k == 'absurd' for _, k, _ in controller.sent)} absurd commands sent")
+    assert all(v.shape == (4,) and np.all(np.isfinite(v)) for v in every)
+    assert peak <= VOLTAGE_LIMIT
+    late = 0
+    for stamp, kind, effort in controller.sent:
+        answers = voltages.get(stamp, [])
+        assert answers, f"no motor voltage for the period at t={stamp} ({kind})"
+        # A command that came later than the 100 ms watchdog (a loaded machine) finds its period
+        # already run at 0 V: the watchdog's answer comes first and is all zeros.
+        if kind not in REFUSED and np.all(answers[0] == 0.0):
+            late += 1
+            continue
+        for v in answers:
+            if kind in REFUSED:      # the period ran on the watchdog's 0 V
+                assert np.all(v == 0.0), (kind, v)
+            elif kind == "absurd":   # clamped to the DAC's end codes: -24 V and 24 V - 1 LSB
+                assert np.all(np.abs(v) >= VOLTAGE_LIMIT - 1.5 * DAC_LSB), v
+                assert np.array_equal(np.sign(v), np.sign(effort)), (v, effort)
+            else:                    # a good command is passed through to within one DAC step
+                assert np.max(np.abs(v - np.asarray(effort))) <= DAC_LSB, (v, effort)
+    report(f"f {late} accepted command(s) came after the watchdog had run their period at 0 V")
+    assert late <= sum(kind not in REFUSED for _, kind, _ in controller.sent) // 2
+
+
+def test_f_refusals_are_counted_and_saturation_flagged(rig):
+    from omniguide_core.sopc import Fault, RegisterMap, StatusBit
+    probe, controller, nodes = rig
+    refused = sum(kind in REFUSED for _, kind, _ in controller.sent)
+    absurd = sum(kind == "absurd" for _, kind, _ in controller.sent)
+    bridge = gh.diagnostic_values(probe.received("/diagnostics"), "omniguide_fpga_bridge")
+    sim = gh.diagnostic_values(probe.received("/diagnostics"), "omniguide_sim")
+    report(f"f bridge diagnostics {bridge}; simulator diagnostics {sim}")
+    assert refused == sum(kind in REFUSED for kind, _ in SCRIPT) and absurd == 2
+    assert int(bridge["rejected_commands"]) == refused
+    assert int(bridge["rejected_register"]) == refused
+    assert int(bridge["saturated_commands"]) == absurd
+    assert int(bridge["watchdog_trips"]) >= refused      # each refusal left its period to the watchdog
+    assert int(sim["rejected_voltages"]) == 0            # the sim never saw a bad voltage
+    registers = RegisterMap()
+    with gh.RegisterClient(gh.register_socket_from_log(nodes.log("bridge"))) as client:
+        rejected = client.read(registers.offset_of("REJECTED_COMMANDS")).value
+        faults = Fault(client.read(registers.offset_of("FAULT_FLAGS")).value)
+        status = StatusBit(client.read(registers.offset_of("STATUS")).value)
+        dac = [client.read(registers.offset_of(f"DAC{i}")).value for i in range(4)]
+    report(f"f registers: REJECTED_COMMANDS {rejected}, FAULT_FLAGS {faults!r}, STATUS {status!r}, DAC {dac}")
+    assert rejected == refused
+    assert Fault.NAN_COMMAND in faults and Fault.DAC_SATURATION in faults and Fault.WATCHDOG in faults
+    assert StatusBit.DAC_SATURATED in status and StatusBit.WATCHDOG_TRIPPED in status
+    assert dac == [0, 4095, 0, 4095]                     # the last absurd command, clamped end to end
+
+
+# ------------------------------------------------------------------------------------------
+# Start-up refusals (f)
+# ------------------------------------------------------------------------------------------
+
+BAD_PARAMS = {
+    "rate_hz_string": ("controller", {"rate_hz": "fast"}, ["'rate_hz'"]),
+    "k_two_ints": ("controller", {"k": [1, 2]}, ["'k'"]),
+    "k_two_floats": ("controller", {"k": [1.0, 2.0]}, ["'k'", "3"]),
+    "unstable_k_rate": ("controller", {"rate_hz": 100.0, "k": [278.57, 148.5, 37.5]},
+                        ["unstable", "'k'/'rate_hz'", "K*T < 1"]),
+    "bridge_watchdog_zero": ("bridge", {"watchdog_timeout_ms": 0}, ["'watchdog_timeout_ms'", "> 0"]),
+    "bridge_pose_two_values": ("bridge", {"initial_pose": [1.0, 2.0]}, ["'initial_pose'"]),
+    "simulator_mode": ("simulator", {"mode": "fast"}, ["'mode'", "lockstep"]),
+    "missing_params_file": ("controller", None, ["params file", "no_such_params.yaml"]),
+}
+
+
+@pytest.fixture(scope="module")
+def refused_starts(ros_env, tmp_path_factory):
+    """Every bad start of BAD_PARAMS at once: case -> (exit code, output)."""
+    out = tmp_path_factory.mktemp("bad_params")
+    procs = {}
+    for case, (node, values, _) in BAD_PARAMS.items():
+        path = out / ("no_such_params.yaml" if values is None else f"{case}.yaml")
+        if values is not None:
+            gh.write_params(path, node, values)
+        procs[case] = gh.start_node_process(node, path, ros_env)
+    results = {}
+    try:
+        for case, proc in procs.items():
+            output, _ = proc.communicate(timeout=NODE_START_TIMEOUT_S)
+            results[case] = (proc.returncode, output)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=5)
+    return results
+
+
+@pytest.mark.parametrize("case", list(BAD_PARAMS))
+def test_f_bad_parameter_stops_the_node_at_start_with_exit_code_2(refused_starts, case):
+    code, output = refused_starts[case]
+    fatal = [line for line in output.splitlines() if line.startswith("[FATAL] configuration error")]
+    report(f"f {case}: exit {code}: {fatal[0] if fatal else output[-300:]}")
+    assert code == 2, output
+    assert len(fatal) == 1, output
+    for needle in BAD_PARAMS[case][2]:
+        assert needle in fatal[0]
+    assert "Traceback" not in output
+
+
+# ------------------------------------------------------------------------------------------
+# g: SIGKILL the controller mid-run
+# ------------------------------------------------------------------------------------------
+
+KILL_AT_SIM_S = 5.0
+COAST_S = 2.0
+
+
+def test_g_killed_controller_trips_the_watchdog_and_the_robot_coasts_to_a_stop(private_domain_env, tmp_path):
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    from omniguide_core.dynamics import OmniDynamics
+    from omniguide_core.params import RobotParams
+    from omniguide_ros.convert import odometry_to_state
+    # Start on the line's reference so the robot cruises at 0.2 m/s when the controller dies.
+    params_file, params = gh.scenario_params_file(
+        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1"],
+        edits={"simulator": {"duration_s": 0.0, "autostart": False}})
+    assert params["bridge"]["watchdog_timeout_ms"] == 100
+    with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
+            gh.Probe(domain, name="graph_test_kill_probe") as probe:
+        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        for topic, msg_type in (("/wheel_cmd", JointState), ("/sim/motor_voltage", JointState),
+                                ("/sim/ground_truth", Odometry)):
+            probe.record(topic, msg_type)
+        with gh.Nodes(tmp_path, params_file, env, ["simulator", "bridge", "controller"]) as nodes:
+            probe.wait_for_nodes(["simulator", "bridge", "controller"], NODE_START_TIMEOUT_S)
+            probe.wait_for_publishers("/clock", 1)
+            assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
+            probe.wait_for_subscribers("/wheel_cmd", 2)
+            probe.wait_for_subscribers("/odom", 1)
+            probe.wait_for_publishers("/sim/motor_voltage", 1)
+            assert probe.call_trigger("/simulator/start").success
+
+            def sim_time() -> float:
+                truth = probe.received("/sim/ground_truth")
+                return gh.stamp_s(truth[-1][1]) if truth else -1.0
+
+            gh.wait_for(lambda: sim_time() >= KILL_AT_SIM_S, 30.0, f"sim time {KILL_AT_SIM_S} s")
+            killed_at = time.monotonic()
+            os.kill(nodes.process("controller").pid, signal.SIGKILL)
+            assert nodes.process("controller").wait(timeout=5) == -signal.SIGKILL
+            gh.wait_for(lambda: any(np.all(np.asarray(m.effort) == 0.0) for w, m in
+                                    probe.received("/sim/motor_voltage") if w > killed_at), 5.0, "0 V")
+            tripped_stamp = next(gh.stamp_s(m) for w, m in probe.received("/sim/motor_voltage")
+                                 if w > killed_at and np.all(np.asarray(m.effort) == 0.0))
+            gh.wait_for(lambda: sim_time() >= tripped_stamp + COAST_S + 0.1, 30.0, "the coast")
+            assert nodes.alive("simulator") and nodes.alive("bridge")
+            bridge_log = nodes.log("bridge")
+    commands = probe.received("/wheel_cmd")
+    voltages = probe.received("/sim/motor_voltage")
+    truth = probe.received("/sim/ground_truth")
+    last_command = max(w for w, _ in commands)
+    first_zero = next(w for w, m in voltages if w > last_command and np.all(np.asarray(m.effort) == 0.0))
+    latency = first_zero - last_command
+    after = [np.asarray(m.effort) for w, m in voltages if w >= first_zero]
+    # The 0 V period and the truth from then on, by sim time.
+    states = {gh.stamp_s(m): odometry_to_state(m) for _, m in truth}
+    t_trip = tripped_stamp
+    speed = {t: math.hypot(*state[2][:2]) for t, state in states.items() if t >= t_trip}
+    v_trip, v_coast = speed[t_trip], speed[min(speed, key=lambda t: abs(t - (t_trip + COAST_S)))]
+    # The same coast on the core model: 0 V, the true plant, from the state at the trip.
+    _, pose, velocity = states[t_trip]
+    plant = OmniDynamics(RobotParams())
+    x = np.concatenate([pose, velocity])
+    predicted = {}
+    for k in range(1, int(round(20.0 / 0.01)) + 1):
+        for _ in range(10):
+            x = plant.step(x, np.zeros(4), 0.001)
+        predicted[round(k * 0.01, 2)] = math.hypot(x[3], x[4])
+    v_model = predicted[COAST_S]
+    stop_s = next(t for t, v in predicted.items() if v < 0.01)
+    report(f"g watchdog: first 0 V {latency * 1e3:.1f} ms after the last /wheel_cmd "
+           f"({(first_zero - killed_at) * 1e3:.1f} ms after SIGKILL); speed {v_trip:.4f} m/s at the trip, "
+           f"{v_coast:.4f} m/s {COAST_S:g} s later (core model at 0 V: {v_model:.4f}); "
+           f"below 1 cm/s after {stop_s:.1f} s of coasting (model)")
+    assert "watchdog: no /wheel_cmd for 100 ms" in bridge_log
+    assert WATCHDOG_S - 0.015 <= latency <= WATCHDOG_S + WATCHDOG_SLACK_S
+    assert len(after) > 100 and all(np.all(v == 0.0) for v in after)
+    assert v_trip > 0.15
+    speeds = [speed[t] for t in sorted(speed)]
+    assert all(b <= a + 1e-3 for a, b in zip(speeds, speeds[1:])), "the robot sped up at 0 V"
+    # At 0 V only the motors' viscous friction c brakes: the graph's plant coasts as the model says.
+    assert v_coast == pytest.approx(v_model, rel=0.1)
+
+
+# ------------------------------------------------------------------------------------------
+# h: the TCP register socket (on the bridge of f)
+# ------------------------------------------------------------------------------------------
+
+def test_h_register_socket_answers_and_refuses_bad_requests(rig):
+    from omniguide_core.sopc import MAP_ID, ErrorCode, RegisterMap, decode_response
+    probe, controller, nodes = rig
+    registers = RegisterMap()
+    from_log = gh.register_socket_from_log(nodes.log("bridge"))
+    diag = gh.diagnostic_values(probe.received("/diagnostics"), "omniguide_fpga_bridge")
+    assert from_log is not None and diag["tcp_address"] == f"{from_log[0]}:{from_log[1]}"
+    assert from_log[0] == "127.0.0.1"
+    with gh.RegisterClient(from_log) as client:
+        ident = client.read(registers.offset_of("ID"))
+        assert (ident.status, ident.value) == (ErrorCode.OK, MAP_ID)
+        rejected_before = client.read(registers.offset_of("REJECTED_COMMANDS")).value
+        for name in ("ID", "STATUS", "REJECTED_COMMANDS", "QEP0"):
+            answer = client.write(registers.offset_of(name), 1)
+            assert (answer.status, answer.value) == (ErrorCode.READ_ONLY, 0), name
+        assert client.read(registers.offset_of("REJECTED_COMMANDS")).value == rejected_before
+        assert client.read(0x02).status == ErrorCode.UNALIGNED
+        assert client.write(0x0A, 1).status == ErrorCode.UNALIGNED
+        assert client.read(0x100).status == ErrorCode.OUT_OF_MAP
+        assert client.read(registers.offset_of("ID")).value == MAP_ID   # the connection survives those
+    with gh.RegisterClient(from_log) as client:
+        reply = client.send_raw(b"\xde\xad\xbe\xef\x00\x00\x00\x00")
+        assert decode_response(reply).status == ErrorCode.BAD_MAGIC
+        assert client.closed_by_peer()   # a stream with a bad magic cannot be re-synchronised
+    odom_before = probe.count("/odom")
+    with gh.RegisterClient(from_log) as client:
+        assert client.read(registers.offset_of("ID")).value == MAP_ID
+    gh.wait_for(lambda: probe.count("/odom") > odom_before + 20, 10.0, "the bridge to keep publishing /odom")
+    nodes.assert_alive()
+    report(f"h register socket {from_log[0]}:{from_log[1]}: ID 0x{ident.value:08X}; READ_ONLY, UNALIGNED, "
+           f"OUT_OF_MAP and BAD_MAGIC answered; bridge alive, /odom flowing")
