@@ -23,25 +23,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
-# Domain ids 1..100 keep Fast DDS's port arithmetic clear of the ephemeral range.
-DOMAIN_IDS = range(1, 101)
-LOCK_DIR = Path(tempfile.gettempdir()) / "omniguide-dds-domains"
-
-
-def _claim_domain_id(seed: int):
-    """(domain id, open lock file) for the first id from ``seed`` on that no process holds."""
-    LOCK_DIR.mkdir(exist_ok=True)
-    n = len(DOMAIN_IDS)
-    for k in range(n):
-        domain = DOMAIN_IDS[(seed + k) % n]
-        fh = open(LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            fh.close()
-            continue
-        return domain, fh
-    raise RuntimeError("every DDS domain id 1..100 is held by another test process")
+from omniguide_cli.dds import LOCK_DIR, claim_domain_id as _claim_domain_id  # noqa: E402,F401
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -21,9 +21,11 @@ LOOP_TOPICS = ["/clock", "/sim/wheel_states", "/sim/ground_truth", "/sim/motor_v
 
 
 class Supervisor:
-    def __init__(self, bag_dir: Path | None, expected_nodes: list[str], expected_topics: list[str] | None = None) -> None:
+    def __init__(self, bag_dir: Path | None, expected_nodes: list[str], expected_topics: list[str] | None = None,
+                 domain_id: int | None = None) -> None:
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node("omniguide_supervisor", context=self.context)
         self.expected_nodes = expected_nodes
         self.expected_topics = LOOP_TOPICS if expected_topics is None else expected_topics

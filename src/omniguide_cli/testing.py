@@ -10,7 +10,10 @@ import os
 import subprocess
 import sys
 
+from .dds import claim_domain_id
 from .paths import repo_root
+
+_RUN_DOMAIN_LOCK = None
 
 TEST_PATHS = ["src/omniguide_core/tests", "omniguide_sim/test", "omniguide_fpga_bridge/test",
               "omniguide_control/test", "omniguide_localization/test", "test"]
@@ -20,8 +23,11 @@ PYTEST_NO_TESTS_COLLECTED = 5
 def isolated_ros_env(base: dict[str, str] | None = None) -> dict[str, str]:
     """A copy of the environment with a private ROS_DOMAIN_ID and localhost discovery."""
     env = dict(os.environ if base is None else base)
-    # Domain ids 1..100 are safe for Fast DDS ports; derive one from the pid unless one is forced.
-    env.setdefault("OMNIGUIDE_TEST_DOMAIN_ID", str(1 + os.getpid() % 100))
+    if "OMNIGUIDE_TEST_DOMAIN_ID" not in env:
+        # Held by this process (the pytest parent) for the whole run; test modules claim their own.
+        global _RUN_DOMAIN_LOCK
+        domain, _RUN_DOMAIN_LOCK = claim_domain_id(os.getpid())
+        env["OMNIGUIDE_TEST_DOMAIN_ID"] = str(domain)
     env["ROS_DOMAIN_ID"] = env["OMNIGUIDE_TEST_DOMAIN_ID"]
     env["OMNIGUIDE_DOMAIN_ID"] = env["OMNIGUIDE_TEST_DOMAIN_ID"]   # graphs the tests start use it too
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

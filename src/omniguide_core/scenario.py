@@ -224,11 +224,14 @@ class ControllerSpec:
     saturation: bool = True
     voltage_limit: float = RobotParams.voltage_limit
     beta_hat_initial_ratio: float = 1.0
+    # The graph's encoder-derived velocities need the dead zone (see ControllerGains); the same
+    # default here keeps the model runner's law identical to the graph's.
+    adaptation_deadzone: float = 0.003
 
     CHECKS = MappingProxyType({
         "type": _one_of(*CONTROLLER_TYPES), "rate_hz": _positive, "feedback": _one_of(*FEEDBACK_SOURCES),
         "kp": _positive_triple, "k": _positive_triple, "gamma": _non_negative, "saturation": _flag,
-        "voltage_limit": _positive, "beta_hat_initial_ratio": _positive,
+        "voltage_limit": _positive, "beta_hat_initial_ratio": _positive, "adaptation_deadzone": _non_negative,
     })
 
 
@@ -303,7 +306,8 @@ class Scenario:
     def controller_gains(self) -> ControllerGains:
         """Kp, K, gamma and rate from the controller section (beta_band: ControllerGains's)."""
         c = self.controller
-        return ControllerGains(kp=c.kp, k=c.k, gamma=c.gamma, rate_hz=c.rate_hz)
+        return ControllerGains(kp=c.kp, k=c.k, gamma=c.gamma, rate_hz=c.rate_hz,
+                               adaptation_deadzone=c.adaptation_deadzone)
 
 
 TOP_LEVEL_CHECKS: Mapping[str, Check] = MappingProxyType({

@@ -58,7 +58,8 @@ def test_odom_feedback_matches_truth_feedback_on_the_no_slip_model():
 
 
 def test_weak_motors_adaptive_is_no_worse_than_backstepping():
-    base = ["plant.k=0.009", "duration_s=30"]
+    # the model has no encoder noise: the thesis's law without the graph's dead zone
+    base = ["plant.k=0.009", "duration_s=30", "controller.adaptation_deadzone=0.0"]
     adaptive = simulate(load_scenario("experiment_via_points", base + ["controller.type=adaptive"]))
     fixed = simulate(load_scenario("experiment_via_points", base + ["controller.type=backstepping"]))
     a, f = tracking_metrics(adaptive, 5.0)["mean_cm"], tracking_metrics(fixed, 5.0)["mean_cm"]
@@ -93,3 +94,9 @@ def test_regulation_and_cardioid_converge_on_the_model():
     error = np.hypot(*(cardioid.truth_pose[:, :2] - cardioid.reference_pose[:, :2]).T)
     assert error[0] > 3.9 and error[-1] < 1e-3
     assert np.all(np.diff(error[len(error) // 2:]) < 1e-4)    # no growth in the second half
+
+
+def test_the_dead_zone_holds_beta_hat_while_tracking_is_good():
+    # the graph's default: |eta| stays below 3 mm/s on this smooth route, so beta_hat never moves
+    record = simulate(load_scenario("experiment_via_points", ["plant.k=0.009", "duration_s=20"]))
+    assert np.ptp(record.beta_hat) == 0.0

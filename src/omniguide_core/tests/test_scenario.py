@@ -226,9 +226,9 @@ def test_a_section_must_be_a_mapping():
 
 def test_defaults_come_from_the_parameter_classes():
     scenario = scenario_from_dict(minimal(), default_name="bare")
-    gains, nominal = ControllerGains(), RobotParams()
+    gains, nominal = ControllerGains(adaptation_deadzone=0.003), RobotParams()
     assert scenario.name == "bare" and scenario.seed == 0 and scenario.transient_s == 5.0
-    assert scenario.controller_gains() == gains
+    assert scenario.controller_gains() == gains         # the graph's dead zone, so model and graph agree
     assert scenario.controller.voltage_limit == nominal.voltage_limit
     assert scenario.robot_params_true(nominal) == nominal
     np.testing.assert_allclose(scenario.zigbee.readers, READERS_M)
