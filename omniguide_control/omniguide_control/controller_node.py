@@ -8,13 +8,26 @@ simulator resend: the last command is published again, unchanged.
 Feedback: ``odom`` (/odom, dead reckoning from the bridge), ``fused`` (/odometry/filtered, the EKF),
 or ``truth`` (/sim/ground_truth, for evaluation only). If feedback stops for longer than
 ``feedback_timeout_s`` the node commands 0 V and says so, instead of driving on a stale pose.
+
+Goals: a /goal_pose in frame 'map' replaces the trajectory at once; one in frame 'base_link' is
+relative to the robot: it is composed with the feedback pose of the first period at or after its
+stamp (a sender can schedule it in sim time) and executed from there.
+
+Initialization protocol (``wait_for_initial_pose``, set when the feedback is the fused estimate,
+whose frame is arbitrary until the ZigBee initialization of 2.3.3.5 has run): hold position and
+execute relative goals only, publishing neither /controller/state nor /controller/reference (the
+feedback frame is not yet the map). At the first period at or after the stamp of the first
+/localization/initial_pose (the EKF resets at that same period), the scenario trajectory starts,
+with t0 = that stamp and waypoints/tours starting from the estimated pose. A later initial pose (a
+re-initialization) makes the robot hold at its new estimated pose.
 """
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -22,9 +35,10 @@ from sensor_msgs.msg import JointState
 
 from omniguide_core.assembly import make_controller, make_goal_trajectory, make_trajectory
 from omniguide_core.control import PlatformState, Reference
+from omniguide_core.localization import compose_pose, trajectory_from_estimated_start
 from omniguide_core.params import ControllerGains, RobotParams
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, make_joint_state, make_odometry,
-                                   msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time)
+                                   msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time, time_to_sec)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
 from omniguide_ros.runtime import main_for, wall_timer
 
@@ -52,6 +66,8 @@ SCHEMA = {
     "goal_accel_mps2": 0.1,
     "feedback_timeout_s": 0.5,
     "path_points": 400,
+    "wait_for_initial_pose": False,   # true with fused feedback: see the module docstring
+    "initial_pose_match_m": 0.05,     # warn if the feedback is further than this from the initial pose
 }
 
 
@@ -71,7 +87,12 @@ class ControllerNode(Node):
         self.controller = make_controller(p["controller_type"], self.nominal, self.gains,
                                           voltage_limit=self.nominal.voltage_limit if p["saturation"] else None,
                                           beta_hat_initial_ratio=p["beta_hat_initial_ratio"])
-        self.trajectory = make_trajectory(p["scenario_file"]) if p["scenario_file"] else None
+        self.waiting_for_initial_pose = bool(p["wait_for_initial_pose"])
+        self.trajectory = make_trajectory(p["scenario_file"]) if p["scenario_file"] and not self.waiting_for_initial_pose \
+            else None
+        self.pending_relative_goal: tuple[float, np.ndarray] | None = None   # (start stamp, goal in base_link)
+        self.pending_initial_pose: tuple[float, np.ndarray] | None = None    # (stamp, estimated pose)
+        self.trajectory_builder: TrajectoryBuilder | None = None
         self.t0: float | None = None            # stamp of the first feedback: trajectory time 0
         self.last_stamp: float | None = None
         self.last_command: JointState | None = None
@@ -86,11 +107,15 @@ class ControllerNode(Node):
         self.pub_path = self.create_publisher(Path, "/controller/path", LATCHED)
         self.create_subscription(Odometry, FEEDBACK_TOPICS[p["feedback"]], self.on_feedback, RELIABLE)
         self.create_subscription(PoseStamped, "/goal_pose", self.on_goal, 10)
+        if self.waiting_for_initial_pose:
+            self.create_subscription(PoseWithCovarianceStamped, "/localization/initial_pose", self.on_initial_pose,
+                                     LATCHED)
         wall_timer(self, 0.05, self.watch_feedback)
         self.get_logger().info(
             f"controller ready: {p['controller_type']} at {p['rate_hz']:g} Hz, feedback={p['feedback']} "
             f"({FEEDBACK_TOPICS[p['feedback']]}), K={list(self.gains.k)}, Kp={list(self.gains.kp)}, "
-            f"saturation={'%g V' % self.nominal.voltage_limit if p['saturation'] else 'off (model mode)'}")
+            f"saturation={'%g V' % self.nominal.voltage_limit if p['saturation'] else 'off (model mode)'}"
+            + (", waiting for /localization/initial_pose" if self.waiting_for_initial_pose else ""))
 
     # -- reference --------------------------------------------------------------------------
     def reference_at(self, t: float, pose: np.ndarray) -> Reference:
@@ -106,6 +131,12 @@ class ControllerNode(Node):
         if not np.all(np.isfinite(goal)):
             self.get_logger().warn("rejected /goal_pose with non-finite values")
             return
+        if msg.header.frame_id == "base_link":
+            self.pending_relative_goal = (time_to_sec(msg.header.stamp), goal)
+            return
+        if self.waiting_for_initial_pose:
+            self.get_logger().warn("goal in the map ignored: no initial pose yet (relative goals only)")
+            return
         if self.last_stamp is None or self.t0 is None:
             self.get_logger().warn("goal ignored: no feedback yet")
             return
@@ -114,6 +145,53 @@ class ControllerNode(Node):
                                                speed_limit=self.p["goal_speed_mps"],
                                                accel_limit=self.p["goal_accel_mps2"])
         self.get_logger().info(f"new goal {np.round(goal, 3).tolist()}: {self.trajectory.duration:.1f} s move")
+        self.publish_path()
+
+    def start_relative_goal(self, stamp: float, pose: np.ndarray) -> None:
+        """The pending base_link goal, composed with this period's feedback pose, from here."""
+        relative = self.pending_relative_goal[1]
+        self.pending_relative_goal = None
+        goal = compose_pose(pose, relative)
+        start = self.reference_at(stamp, pose).pose
+        self.trajectory = make_goal_trajectory(start, goal, start_time=stamp - self.t0,
+                                               speed_limit=self.p["goal_speed_mps"],
+                                               accel_limit=self.p["goal_accel_mps2"])
+        self.get_logger().info(f"relative goal {np.round(relative, 3).tolist()} -> {np.round(goal, 3).tolist()}: "
+                               f"{self.trajectory.duration - (stamp - self.t0):.1f} s move")
+        self.publish_path()
+
+    def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        pose = msg_to_pose(msg.pose.pose)
+        if not np.all(np.isfinite(pose)) or msg.header.frame_id not in ("map", ""):
+            self.get_logger().warn("rejected /localization/initial_pose: non-finite or not in map")
+            return
+        self.pending_initial_pose = (time_to_sec(msg.header.stamp), pose)
+        if self.waiting_for_initial_pose and self.p["scenario_file"]:
+            # Planning a waypoint route takes seconds: start now, the message comes ahead of its stamp.
+            self.trajectory_builder = TrajectoryBuilder(self.p["scenario_file"], pose)
+
+    def apply_initial_pose(self, stamp: float, pose: np.ndarray) -> None:
+        """Start the scenario (first initial pose) or hold (a re-initialization), at this period:
+        the first at or after the message's stamp, where the EKF resets to the same pose."""
+        t_init, estimate = self.pending_initial_pose
+        self.pending_initial_pose = None
+        self.pending_relative_goal = None
+        if np.hypot(*(pose[:2] - estimate[:2])) > self.p["initial_pose_match_m"]:
+            self.get_logger().warn(f"feedback {np.round(pose, 3).tolist()} is not the initial pose "
+                                   f"{np.round(estimate, 3).tolist()}: has the EKF not reset to it?")
+        if self.waiting_for_initial_pose:
+            self.waiting_for_initial_pose = False
+            self.t0 = t_init
+            builder, self.trajectory_builder = self.trajectory_builder, None
+            self.trajectory = builder.result() if builder is not None else None   # waits if still planning
+            self.last_feedback_wall = time.monotonic()    # the wait was ours, not the feedback's
+            self.hold_pose = None if self.trajectory is not None else estimate.copy()
+            self.get_logger().info(f"initial pose at t={t_init:.2f} s: ({estimate[0]:.3f}, {estimate[1]:.3f}, "
+                                   f"{np.degrees(estimate[2]):.1f} deg): scenario trajectory starts")
+        else:
+            self.trajectory = None
+            self.hold_pose = estimate.copy()
+            self.get_logger().info(f"re-initialized at t={stamp:.2f} s: holding at {np.round(estimate, 3).tolist()}")
         self.publish_path()
 
     def publish_path(self) -> None:
@@ -152,6 +230,10 @@ class ControllerNode(Node):
         elif stamp - self.last_stamp > 1.5 * self.period:
             self.counters["missed_periods"] += int(round((stamp - self.last_stamp) / self.period)) - 1
         self.last_stamp = stamp
+        if self.pending_initial_pose is not None and stamp >= self.pending_initial_pose[0] - 1e-6:
+            self.apply_initial_pose(stamp, pose)
+        if self.pending_relative_goal is not None and stamp >= self.pending_relative_goal[0] - 1e-6:
+            self.start_relative_goal(stamp, pose)
         self.step(stamp, pose, velocity)
 
     def step(self, stamp: float, pose: np.ndarray, velocity: np.ndarray) -> None:
@@ -163,6 +245,8 @@ class ControllerNode(Node):
         ros_stamp = sec_to_time(stamp)
         self.last_command = make_joint_state(ros_stamp, "base_link", WHEEL_NAMES, effort=out.voltage)
         self.pub_cmd.publish(self.last_command)
+        if self.waiting_for_initial_pose:
+            return    # the feedback frame is not the map yet: nothing to evaluate
         self.pub_ref.publish(make_odometry(ros_stamp, "map", "base_link_reference", reference.pose, reference.velocity))
         values = [*out.tracking_error, out.beta_hat, float(out.saturated), out.lyapunov, compute_us,
                   self.counters["missed_periods"], self.counters["rejected_feedback"]]
@@ -178,6 +262,28 @@ class ControllerNode(Node):
             self.last_command = make_joint_state(sec_to_time(self.last_stamp), "base_link", WHEEL_NAMES,
                                                  effort=np.zeros(4))
             self.pub_cmd.publish(self.last_command)
+
+
+class TrajectoryBuilder:
+    """The scenario trajectory from an estimated start, planned on a worker thread."""
+
+    def __init__(self, scenario_file: str, start_pose: np.ndarray) -> None:
+        self._result = None
+        self._error: Exception | None = None
+        self._thread = threading.Thread(target=self._run, args=(scenario_file, start_pose.copy()), daemon=True)
+        self._thread.start()
+
+    def _run(self, scenario_file: str, start_pose: np.ndarray) -> None:
+        try:
+            self._result = trajectory_from_estimated_start(scenario_file, start_pose)
+        except Exception as exc:   # reported by result(), in the node's thread
+            self._error = exc
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._result
 
 
 main = main_for(ControllerNode)

@@ -29,12 +29,17 @@ import yaml
 from omniguide_core.params import RobotParams, load_ros_params
 from omniguide_core.scenario import Scenario, load_scenario, scenario_to_dict
 
+from .dds import claim_domain_id
 from .paths import config_dir
 
 NODE_EXECUTABLES = {
     "simulator": ("omniguide_sim", "simulator"),
     "bridge": ("omniguide_fpga_bridge", "bridge"),
     "controller": ("omniguide_control", "controller"),
+    # ZigBee localization and fusion: they idle (enabled: false) unless the run fuses (build_run_params)
+    "zigbee_emulator": ("omniguide_localization", "zigbee_emulator"),
+    "localizer": ("omniguide_localization", "localizer"),
+    "ekf": ("omniguide_localization", "ekf"),
 }
 STOP_GRACE_S = 5.0
 STARTUP_TIMEOUT_S = 60.0
@@ -83,17 +88,21 @@ def graph_available() -> bool:
         return False
 
 
-def private_ros_env(domain_id: int | None = None) -> dict[str, str]:
+def private_ros_env() -> tuple[dict[str, str], object | None]:
+    """The graph's environment: its own domain id (OMNIGUIDE_DOMAIN_ID, else one claimed with a
+    lock file, held until the returned lock is closed) and localhost-only discovery."""
     env = dict(os.environ)
-    if domain_id is None:
-        # 1..101 are the ids whose DDS ports stay clear of Linux's ephemeral range.
-        domain_id = int(env.get("OMNIGUIDE_DOMAIN_ID", 0)) or random.Random(os.getpid()).randint(51, 100)
+    lock = None
+    if env.get("OMNIGUIDE_DOMAIN_ID"):
+        domain_id = int(env["OMNIGUIDE_DOMAIN_ID"])
+    else:
+        domain_id, lock = claim_domain_id(random.Random().randrange(1000))
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env.get("OMNIGUIDE_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("ROS_LOCALHOST_ONLY", None)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env["PYTHONUNBUFFERED"] = "1"
-    return env
+    return env, lock
 
 
 # ------------------------------------------------------------------------------------------
@@ -137,11 +146,21 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "kp": [float(v) for v in gains.kp],
             "k": [float(v) for v in gains.k],
             "gamma": float(gains.gamma),
+            "adaptation_deadzone": float(gains.adaptation_deadzone),
             "saturation": bool(ctrl.saturation),
             "beta_hat_initial_ratio": float(ctrl.beta_hat_initial_ratio),
             "scenario_file": str(scenario_file),
         },
     }
+    from omniguide_core.localization import localization_run_params
+    localization, extra_s = localization_run_params(
+        cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
+        float(node_params["controller"].get("goal_accel_mps2", 0.1)))
+    node_params.update(localization)
+    if localization["ekf"].get("enabled"):
+        # The fused run first initializes (2.3.3.5) in the EKF's arbitrary frame, then runs the scenario.
+        node_params["controller"]["wait_for_initial_pose"] = True
+        node_params["simulator"]["duration_s"] = float(scenario.duration_s + extra_s)
     if scenario.plant.floor_mu is not None:
         node_params["simulator"]["floor_mu"] = float(scenario.plant.floor_mu)
     node_params["controller"]["voltage_limit"] = float(ctrl.voltage_limit)
@@ -233,10 +252,11 @@ class Graph:
 
 def _start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected_nodes: list[str]):
     """An rclpy node in this process: waits for the graph, starts the sim, records the bag."""
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION")})
+    # rcl reads the discovery range from the environment; the domain id is passed explicitly.
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     from .supervisor import Supervisor
-    return Supervisor(bag_dir, expected_nodes)
+    return Supervisor(bag_dir, expected_nodes, domain_id=int(env["ROS_DOMAIN_ID"]))
 
 
 def _raise_keyboard_interrupt(signum, frame) -> None:
@@ -254,7 +274,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
     params_file = out / "params.yaml"
     write_params_file(params_file, build_run_params(scenario, scenario_file, mode))
-    env = private_ros_env()
+    env, domain_lock = private_ros_env()
     bag_dir = out / "bag" if record_bag else None
     if bag_dir is not None and bag_dir.exists():
         import shutil
@@ -289,6 +309,8 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         exit_codes = graph.stop()
         supervisor.close()
         signal.signal(signal.SIGTERM, previous_sigterm)
+        if domain_lock is not None:
+            domain_lock.close()
         (out / "exit_codes.json").write_text(json.dumps({"exit_codes": exit_codes, "events": graph.events}, indent=2))
     if interrupted:
         raise KeyboardInterrupt

@@ -1,0 +1,270 @@
+"""omniguide_localization ekf: wheel odometry fused with ZigBee (Section 2.4.3) on the core PoseFilter.
+
+State (x, y, theta) in map. Each /wheel_states message (one per control period) predicts with the
+previous and the current wheel speeds over dt from the stamps (the RK2 step (2.14), process noise
+growing with wheel speed) and publishes /odometry/filtered (map -> base_link, pose and twist with
+covariance) with the SAME stamp: in lockstep the controller steps on it. A resent period is answered
+with the same message.
+
+ZigBee updates, gated on the Mahalanobis distance (``gate_sigma``):
+* ``mode: loose``: each /zigbee/pose fix, C = [I_2 0] (2.16)-(2.22);
+* ``mode: tight``: each reading of /zigbee/rssi through h(x) = A_i - 10 n_i log10 |p - T_i|, one reader
+  at a time, so it keeps correcting with fewer than three readers in view.
+A measurement is fused at its own stamp once the filter is ``fix_delay_s`` / ``rssi_delay_s`` past it
+(:class:`omniguide_core.localization.LaggedPoseFilter`), so the output does not depend on how
+fast the ZigBee chain happened to deliver: lockstep runs repeat.
+
+Before an initial pose, the filter dead-reckons from ``initial_pose_guess`` with a large covariance
+and fuses nothing (the controller needs a pose to execute the initialization move). Resets: a
+/localization/initial_pose (at the period of its stamp), an RViz /initialpose and the /ekf/reset
+service (back to the last initial pose). Without an accepted ZigBee update for ``zigbee_timeout_s``
+the filter predicts only, and /diagnostics says so.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud
+from std_srvs.srv import Trigger
+
+from omniguide_core.fusion import STATUS_OK, FusionError, PoseFilter, PoseFilterConfig
+from omniguide_core.kinematics import world_velocity_from_wheel_speeds
+from omniguide_core.localization import CorrectionSmoother, LaggedPoseFilter, body_twist_covariance
+from omniguide_core.params import RobotParams
+from omniguide_core.zigbee import LocalizationError
+from omniguide_ros.convert import (RejectedMessage, covariance_6x6_to_3x3, finite_vector, make_odometry,
+                                   msg_to_pose, sec_to_time, time_to_sec)
+from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.runtime import ConfigError, main_for, wall_timer
+
+from .common import (FIX_TOPIC, INITIAL_POSE_TOPIC, LATCHED, LAYOUT_SCHEMA, OK, RELIABLE, RSSI_TOPIC, WARN,
+                     Layout, add_counts, make_diagnostics, parse_rssi_cloud)
+
+ROBOT = RobotParams()
+FILTER = PoseFilterConfig()
+SCHEMA = {
+    "enabled": True,
+    **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},
+    **LAYOUT_SCHEMA,
+    "mode": "tight",                      # loose (/zigbee/pose fixes) | tight (/zigbee/rssi readings)
+    "gate_sigma": FILTER.gate_sigma,
+    "zigbee_timeout_s": FILTER.zigbee_timeout,
+    "wheel_noise_floor": FILTER.wheel_noise_floor,    # a [rad/s] of the wheel-speed error a + b |omega|
+    "wheel_noise_slope": FILTER.wheel_noise_slope,    # b [-]
+    "process_noise_floor": list(FILTER.process_noise_floor),
+    "max_position_std": FILTER.max_position_std,
+    "max_heading_std": FILTER.max_heading_std,
+    "initial_pose_guess": [0.0, 0.0, 0.0],           # the prior before initialization (NOT the true start)
+    "initial_std_guess": [10.0, 10.0, math.pi],      # its std [m, m, rad]
+    "require_initial_pose": True,                    # false: fuse from the guess on (tests, a known start)
+    "initial_position_std_min_m": 0.0,               # floors on an initial pose's std
+    "initial_heading_std_min_rad": 0.0,
+    "fix_delay_s": 1.0,                              # fuse a fix this long after its stamp (its window)
+    "rssi_delay_s": 0.1,                             # fuse a reading this long after its stamp
+    "history_s": 3.0,                                # periods kept to fuse measurements at their stamps
+    "output_smoothing_s": 1.0,                       # corrections reach /odometry/filtered over this (0 = at once)
+}
+NODE_NAME = "omniguide_localization: ekf"
+STATUS_UNINITIALIZED = "not initialized (dead reckoning from the guess)"
+
+
+class EkfNode(Node):
+    def __init__(self) -> None:
+        super().__init__("ekf")
+        p = declare_and_read(self, SCHEMA)
+        self.p = p
+        self.counters: dict[str, int] = {"periods": 0, "resends": 0, "late_wheel_states": 0, "resets": 0,
+                                         "measurements_before_init": 0}
+        self.rejected: dict[str, int] = {}
+        if not p["enabled"]:
+            self.get_logger().info("ekf disabled (enabled: false)")
+            return
+        require_choice(p, "mode", ("loose", "tight"))
+        require_positive(p, "zigbee_timeout_s", "gate_sigma", "history_s")
+        for name in ("initial_pose_guess", "initial_std_guess", "process_noise_floor"):
+            if len(p[name]) != 3:
+                raise ConfigError(f"parameter '{name}' must have 3 values")
+        self.params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="ekf")
+        self.layout = Layout(p) if p["mode"] == "tight" else None
+        try:
+            self.config = PoseFilterConfig(
+                wheel_noise_floor=p["wheel_noise_floor"], wheel_noise_slope=p["wheel_noise_slope"],
+                process_noise_floor=tuple(p["process_noise_floor"]), gate_sigma=p["gate_sigma"],
+                zigbee_timeout=p["zigbee_timeout_s"], max_position_std=p["max_position_std"],
+                max_heading_std=p["max_heading_std"])
+            self.guess = (np.asarray(p["initial_pose_guess"], dtype=float),
+                          np.diag(np.square(np.asarray(p["initial_std_guess"], dtype=float))))
+            delay = p["rssi_delay_s"] if p["mode"] == "tight" else p["fix_delay_s"]
+            self.filter = LaggedPoseFilter(PoseFilter(self.params, *self.guess, self.config), delay, p["history_s"])
+            self.smoother = CorrectionSmoother(self.params, p["output_smoothing_s"])
+        except (FusionError, LocalizationError) as exc:
+            raise ConfigError(str(exc)) from exc
+        self.initialized = not p["require_initial_pose"]
+        self.last_initial = self.guess
+        self.last_stamp: float | None = None
+        self.last_omega = np.zeros(4)
+        self.last_reset_applied: float | None = None
+        self.last_output: Odometry | None = None
+        self.status_mode = STATUS_UNINITIALIZED if not self.initialized else STATUS_OK
+
+        self.pub_odom = self.create_publisher(Odometry, "/odometry/filtered", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "/wheel_states", self.on_wheel_states, RELIABLE)
+        if p["mode"] == "loose":
+            self.create_subscription(PoseWithCovarianceStamped, FIX_TOPIC, self.on_fix, RELIABLE)
+        else:
+            self.create_subscription(PointCloud, RSSI_TOPIC, self.on_rssi, RELIABLE)
+        self.create_subscription(PoseWithCovarianceStamped, INITIAL_POSE_TOPIC, self.on_initial_pose, LATCHED)
+        self.create_subscription(PoseWithCovarianceStamped, "/initialpose", self.on_rviz_initial_pose, 10)
+        self.create_service(Trigger, "/ekf/reset", self.on_reset)
+        wall_timer(self, 1.0, self.publish_diagnostics)
+        self.get_logger().info(
+            f"ekf ready: mode {p['mode']}, gate {p['gate_sigma']:g} sigma, zigbee timeout {p['zigbee_timeout_s']:g} s, "
+            f"wheel noise {p['wheel_noise_floor']:g} + {p['wheel_noise_slope']:g} |omega|, guess {p['initial_pose_guess']}"
+            + (f"; {self.layout.describe()}" if self.layout else ""))
+
+    # -- prediction and output ----------------------------------------------------------------
+    def on_wheel_states(self, msg: JointState) -> None:
+        try:
+            omega = finite_vector(msg.velocity, 4, "/wheel_states velocity")
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"wheel_states": 1})
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        stamp = time_to_sec(msg.header.stamp)
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            if stamp == self.last_stamp and self.last_output is not None:
+                self.counters["resends"] += 1
+                self.pub_odom.publish(self.last_output)     # a resend of this period: the same answer
+            else:
+                self.counters["late_wheel_states"] += 1
+            return
+        self.filter.step(stamp, omega)
+        covariance = self.filter.covariance
+        if self.last_stamp is None or self.filter.t_reset != self.last_reset_applied:
+            self.last_reset_applied = self.filter.t_reset
+            self.smoother.reset(self.filter.pose)          # a reset is meant to jump
+            pose = self.filter.pose
+        else:
+            pose = self.smoother.step(self.filter.pose, self.last_omega, omega, stamp - self.last_stamp)
+        self.last_stamp = stamp
+        self.last_omega = omega
+        self.counters["periods"] += 1
+        velocity = world_velocity_from_wheel_speeds(pose[2], omega, self.params)
+        self.last_output = make_odometry(msg.header.stamp, "map", "base_link", pose, velocity, pose_cov=covariance,
+                                         twist_cov=body_twist_covariance(omega, self.params, self.config))
+        self.pub_odom.publish(self.last_output)
+        self.watch_status(stamp)
+
+    def watch_status(self, stamp: float) -> None:
+        initialized = self.filter.t_reset is not None or not self.p["require_initial_pose"]
+        mode = self.filter.filter.status(stamp)["mode"] if initialized else STATUS_UNINITIALIZED
+        if mode != self.status_mode:
+            self.status_mode = mode
+            if mode == STATUS_OK:
+                self.get_logger().info(f"t={stamp:.2f} s: {mode}")
+            else:
+                self.get_logger().warn(f"t={stamp:.2f} s: {mode}")
+            self.publish_diagnostics()
+
+    # -- measurements -------------------------------------------------------------------------
+    def on_fix(self, msg: PoseWithCovarianceStamped) -> None:
+        stamp = time_to_sec(msg.header.stamp)
+        xy = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
+        covariance = covariance_6x6_to_3x3(msg.pose.covariance)[:2, :2]
+        if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(covariance)) and msg.header.frame_id == "map"
+                and np.allclose(covariance, covariance.T) and np.min(np.linalg.eigvalsh(covariance)) > 0.0):
+            add_counts(self.rejected, {"fix_invalid": 1})
+            self.get_logger().warn("rejected /zigbee/pose: non-finite, not in map or covariance not positive definite",
+                                   throttle_duration_sec=1.0)
+            return
+        if not self.initialized:
+            self.counters["measurements_before_init"] += 1
+            return
+        self.filter.add(stamp, lambda f: f.update_position_fix(xy, covariance, stamp))
+
+    def on_rssi(self, msg: PointCloud) -> None:
+        stamp = time_to_sec(msg.header.stamp)
+        readings, rejected = parse_rssi_cloud(msg, self.layout)
+        if rejected:
+            add_counts(self.rejected, rejected, "rssi_")
+        if not readings:
+            return
+        if not self.initialized:
+            self.counters["measurements_before_init"] += len(readings)
+            return
+        layout = self.layout
+        for reader, rssi in readings:
+            self.filter.add(stamp, lambda f, i=reader, r=rssi: f.update_rssi(
+                layout.readers[i], layout.calibrations[i], r, layout.sigma_db[i], layout.tag_height, stamp))
+
+    # -- resets -------------------------------------------------------------------------------
+    def initial_pose_from(self, msg: PoseWithCovarianceStamped, source: str):
+        pose = msg_to_pose(msg.pose.pose)
+        covariance = covariance_6x6_to_3x3(msg.pose.covariance)
+        ok = np.all(np.isfinite(pose)) and np.all(np.isfinite(covariance)) and np.allclose(covariance, covariance.T) \
+            and msg.header.frame_id in ("map", "")
+        if ok:
+            floors = np.array([self.p["initial_position_std_min_m"]] * 2 + [self.p["initial_heading_std_min_rad"]])
+            for i in range(3):
+                covariance[i, i] = max(covariance[i, i], floors[i] ** 2)
+            ok = np.min(np.linalg.eigvalsh(covariance)) >= 0.0
+        if not ok:
+            add_counts(self.rejected, {f"{source}_invalid": 1})
+            self.get_logger().warn(f"rejected {source}: non-finite, not in map or covariance not a covariance")
+            return None
+        return pose, covariance
+
+    def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        initial = self.initial_pose_from(msg, "initial_pose")
+        if initial is None:
+            return
+        stamp = time_to_sec(msg.header.stamp)
+        self.schedule_reset(stamp, *initial, f"/localization/initial_pose stamped {stamp:.2f} s")
+
+    def on_rviz_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        initial = self.initial_pose_from(msg, "rviz_initialpose")
+        if initial is not None:
+            self.schedule_reset(0.0, *initial, "/initialpose")     # now: RViz stamps wall time
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.schedule_reset(0.0, *self.last_initial, "/ekf/reset")
+        response.success = True
+        response.message = f"reset to {np.round(self.last_initial[0], 3).tolist()} at the next period"
+        return response
+
+    def schedule_reset(self, stamp: float, pose: np.ndarray, covariance: np.ndarray, source: str) -> None:
+        self.filter.schedule_reset(stamp, pose, covariance)
+        self.last_initial = (pose, covariance)
+        self.initialized = True
+        self.counters["resets"] += 1
+        self.get_logger().info(f"reset from {source} to ({pose[0]:.3f}, {pose[1]:.3f}, {math.degrees(pose[2]):.1f} deg), "
+                               f"std {np.sqrt(np.diag(covariance)).round(3).tolist()}")
+
+    # -- diagnostics ----------------------------------------------------------------------------
+    def publish_diagnostics(self) -> None:
+        f = self.filter
+        values: dict = {"mode": self.p["mode"], "initialized": self.initialized, "status": self.status_mode,
+                        **self.counters}
+        values.update({f"rejected_{k}": v for k, v in self.rejected.items()})
+        if self.last_stamp is not None:
+            status = f.filter.status(self.last_stamp)
+            values["zigbee_age_s"] = status["zigbee_age"] if self.initialized else float("nan")
+            values.update({f"accepted_{k}": v for k, v in status["accepted"].items()})
+            values.update({f"gated_{k}": v for k, v in status["rejected"].items()})
+            values["position_std_m"] = status["position_std"]
+            values["heading_std_deg"] = math.degrees(status["heading_std"])
+            values["x"], values["y"], values["theta"] = (float(v) for v in f.pose)
+        values.update({"too_old": f.too_old, "discarded_before_reset": f.discarded_before_reset,
+                       "replayed_periods": f.replayed_periods})
+        level = OK if self.status_mode == STATUS_OK else WARN
+        stamp = sec_to_time(self.last_stamp or 0.0)
+        self.pub_diag.publish(make_diagnostics(stamp, NODE_NAME, level, self.status_mode, values))
+
+
+main = main_for(EkfNode)

@@ -1,0 +1,127 @@
+"""omniguide_localization zigbee_emulator: the ZigBee readers of Section 2.3 and the tag on the robot.
+
+This node is the radio channel, so it may look at /sim/ground_truth: each reader reports the RSSI
+of the tag through the log-distance law with its TRUE (A_i, n_i) (parameters of this node only; the
+localizer and the EKF know only what ``./omniguide calibrate`` fitted), log-normal shadowing,
+integer dBm, the -94 dBm sensitivity of Table 2.2, dropouts and multipath outliers
+(:class:`omniguide_core.zigbee.RssiEmulator`). Readings are emitted on the ground-truth stamps (sim
+time) whenever a reader's period has elapsed (:class:`omniguide_core.localization.ReadingSchedule`),
+from a seeded generator, so a lockstep run repeats exactly; a resent period is not sampled twice.
+
+Output: /zigbee/rssi as sensor_msgs/PointCloud, one message per stamp at which any reader reported.
+Why this type: a set of RSSI readings is a set of located scalar measurements (each reading belongs
+to a reader at a known place), which is exactly what PointCloud is, a standard message with points
+plus named per-point channels: points = the positions of the readers that reported (frame 'map'),
+channel 'rssi_dbm' = their readings, channel 'reader_id' = their index in the layout. It needs no
+custom interface package (which these wheels cannot build), any ROS tool can record and plot it, and
+a consumer can check each reading's position against its own layout.
+"""
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud
+
+from omniguide_core.localization import (ReadingSchedule, SITE_ROW, outages_from_flat, reader_rows,
+                                         site_parameters_for)
+from omniguide_core.zigbee import SENSITIVITY_DBM, LocalizationError, RssiEmulator
+from omniguide_ros.convert import RejectedMessage, odometry_to_state, sec_to_time
+from omniguide_ros.params import declare_and_read, require_positive
+from omniguide_ros.runtime import ConfigError, main_for, wall_timer
+
+from .common import OK, RELIABLE, RSSI_TOPIC, THESIS_READERS_FLAT, WARN, make_diagnostics, make_rssi_cloud
+
+SCHEMA = {
+    "enabled": True,                 # false: the node idles (the orchestrator's graph without localization)
+    "readers": THESIS_READERS_FLAT,  # [x, y, z] per reader [m], flat; reader id = index
+    # [x, y, z, true A, true n] per installed reader (config/localization.yaml lists the site)
+    "site_readers": [0.47, 5.44, 0.75, -48.0, 2.2, 4.00, 6.80, 0.74, -50.0, 2.5, 4.73, 3.13, 0.74, -52.0, 2.8],
+    "default_true_A": -50.0,         # true A [dBm] of a reader not in site_readers
+    "default_true_n": 2.5,           # true n of a reader not in site_readers
+    "tag_height": 1.0,               # [m]
+    "shadowing_db": 4.0,             # log-normal shadowing std of one reading [dB]
+    "sensitivity_dbm": SENSITIVITY_DBM,
+    "dropout_prob": 0.05,            # a reading lost
+    "outlier_prob": 0.02,            # a multipath excursion of +-outlier_db
+    "outlier_db": 20.0,
+    "rate_hz": 5.0,                  # readings per second per reader
+    "reader_rates_hz": [0.0],        # per-reader rates; [0.0] = every reader at rate_hz
+    "stagger": True,                 # spread the readers' phases over one period
+    "outages": [0.0],                # [reader (-1 = all), t_start, t_end, ...] in sim time; [0.0] = none
+    "seed": 0,
+}
+
+
+class ZigbeeEmulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("zigbee_emulator")
+        p = declare_and_read(self, SCHEMA)
+        self.p = p
+        self.counters = {"stamps": 0, "messages": 0, "readings": 0, "missing": 0, "rejected_truth": 0, "resends": 0}
+        if not p["enabled"]:
+            self.get_logger().info("zigbee_emulator disabled (enabled: false)")
+            return
+        require_positive(p, "rate_hz")
+        try:
+            self.readers = reader_rows(p["readers"], 3, "readers")
+            m = len(self.readers)
+            site = reader_rows(p["site_readers"], SITE_ROW, "site_readers")
+            A, n = site_parameters_for(self.readers, site, p["default_true_A"], p["default_true_n"])
+            rates = p["reader_rates_hz"] if len(p["reader_rates_hz"]) > 1 or p["reader_rates_hz"][0] > 0 \
+                else [p["rate_hz"]] * m
+            if len(rates) != m:
+                raise LocalizationError(f"'reader_rates_hz' has {len(rates)} rates for {m} readers")
+            self.schedule = ReadingSchedule(rates, p["stagger"], outages_from_flat(p["outages"]))
+            self.emulator = RssiEmulator(self.readers, A, n, shadowing_db=p["shadowing_db"],
+                                         sensitivity_dbm=p["sensitivity_dbm"], dropout_prob=p["dropout_prob"],
+                                         outlier_prob=p["outlier_prob"], outlier_db=p["outlier_db"],
+                                         rng=np.random.default_rng(p["seed"]))
+        except LocalizationError as exc:
+            raise ConfigError(str(exc)) from exc
+        if p["seed"] < 0:
+            raise ConfigError(f"parameter 'seed' must be >= 0, got {p['seed']}")
+        self.last_stamp: float | None = None
+        self.pub = self.create_publisher(PointCloud, RSSI_TOPIC, RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(Odometry, "/sim/ground_truth", self.on_truth, RELIABLE)
+        wall_timer(self, 1.0, self.publish_diagnostics)
+        self.get_logger().info(
+            f"zigbee_emulator ready: {m} readers at {self.readers.round(2).tolist()}, true A {A.tolist()}, "
+            f"n {n.tolist()}, shadowing {p['shadowing_db']:g} dB, {rates[0]:g} Hz, dropouts {p['dropout_prob']:g}, "
+            f"outliers {p['outlier_prob']:g} x {p['outlier_db']:g} dB, seed {p['seed']}")
+
+    def on_truth(self, msg: Odometry) -> None:
+        try:
+            stamp, pose, _ = odometry_to_state(msg)
+        except RejectedMessage as exc:
+            self.counters["rejected_truth"] += 1
+            self.get_logger().warn(f"rejected ground truth: {exc}", throttle_duration_sec=1.0)
+            return
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            self.counters["resends"] += 1
+            return    # a resent period: its readings were already drawn
+        self.last_stamp = stamp
+        self.counters["stamps"] += 1
+        due = self.schedule.due(stamp)
+        if not due:
+            return
+        samples = self.emulator.sample([pose[0], pose[1], self.p["tag_height"]])
+        readings = [(i, float(samples[i][1])) for i in due if samples[i][1] is not None]
+        self.counters["missing"] += len(due) - len(readings)
+        if not readings:
+            return
+        self.counters["messages"] += 1
+        self.counters["readings"] += len(readings)
+        self.pub.publish(make_rssi_cloud(msg.header.stamp, self.readers, readings))
+
+    def publish_diagnostics(self) -> None:
+        level = OK if self.counters["stamps"] else WARN
+        message = "ok" if self.counters["stamps"] else "no ground truth yet"
+        stamp = sec_to_time(self.last_stamp or 0.0)
+        self.pub_diag.publish(make_diagnostics(stamp, "omniguide_localization: zigbee_emulator", level, message,
+                                               self.counters))
+
+
+main = main_for(ZigbeeEmulatorNode)
