@@ -27,6 +27,7 @@ import threading
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -41,8 +42,8 @@ from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, make_joint_stat
                                    msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time, time_to_sec)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
 from omniguide_ros.runtime import main_for, wall_timer
+from omniguide_ros.qos import RELIABLE
 
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
 STATE_NAMES = ["error_x", "error_y", "error_theta", "beta_hat", "saturated", "lyapunov",
@@ -111,6 +112,8 @@ class ControllerNode(Node):
             self.create_subscription(PoseWithCovarianceStamped, "/localization/initial_pose", self.on_initial_pose,
                                      LATCHED)
         wall_timer(self, 0.05, self.watch_feedback)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"controller ready: {p['controller_type']} at {p['rate_hz']:g} Hz, feedback={p['feedback']} "
             f"({FEEDBACK_TOPICS[p['feedback']]}), K={list(self.gains.k)}, Kp={list(self.gains.kp)}, "
@@ -251,6 +254,15 @@ class ControllerNode(Node):
         values = [*out.tracking_error, out.beta_hat, float(out.saturated), out.lyapunov, compute_us,
                   self.counters["missed_periods"], self.counters["rejected_feedback"]]
         self.pub_state.publish(make_joint_state(ros_stamp, "", STATE_NAMES, position=values))
+
+    def publish_diagnostics(self) -> None:
+        status = DiagnosticStatus(name="omniguide_control: controller", hardware_id="controller")
+        status.level = DiagnosticStatus.WARN if self.timed_out else DiagnosticStatus.OK
+        status.message = "feedback timeout: commanding 0 V" if self.timed_out else "ok"
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counters.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
 
     def watch_feedback(self) -> None:
         if self.last_stamp is None or self.timed_out:

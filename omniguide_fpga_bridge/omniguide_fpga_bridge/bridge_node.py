@@ -22,7 +22,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from omniguide_core.dead_reckoning import DeadReckoner
@@ -34,10 +33,10 @@ from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, 
                                    make_odometry, time_to_sec)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
 from omniguide_ros.runtime import main_for, wall_timer
+from omniguide_ros.qos import RELIABLE
 
 from .register_server import RegisterServer
 
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 ROBOT = RobotParams()
 SCHEMA = {
     **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},

@@ -16,8 +16,8 @@ from omniguide_core.scenario import THESIS_READERS
 from omniguide_core.zigbee import LocalizationError, ReaderCalibration
 from omniguide_ros.convert import covariance_3x3_to_6x6, pose_to_msg
 from omniguide_ros.runtime import ConfigError
+from omniguide_ros.qos import RELIABLE
 
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 # The initial pose is state, not a stream: a node that starts (or subscribes) late still gets it.
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 

@@ -19,7 +19,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -30,8 +29,8 @@ from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, 
                                    make_odometry, sec_to_time, time_to_sec)
 from omniguide_ros.params import declare_and_read, require_choice, require_positive
 from omniguide_ros.runtime import main_for, wall_timer
+from omniguide_ros.qos import RELIABLE
 
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 FINAL_ACK_TIMEOUT_S = 1.0
 MAX_CATCH_UP_PERIODS = 5
 ROBOT_DEFAULTS = RobotParams()

@@ -273,13 +273,16 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
     params_file = out / "params.yaml"
-    write_params_file(params_file, build_run_params(scenario, scenario_file, mode))
+    node_params = build_run_params(scenario, scenario_file, mode)
+    write_params_file(params_file, node_params)
     env, domain_lock = private_ros_env()
     bag_dir = out / "bag" if record_bag else None
     if bag_dir is not None and bag_dir.exists():
         import shutil
         shutil.rmtree(bag_dir)
-    graph = Graph(out, params_file, env, restart_policy=restart_policy)
+    # Nodes a run does not use (localization without fused feedback) are not started at all.
+    wanted = {name: exe for name, exe in NODE_EXECUTABLES.items() if node_params[name].get("enabled", True)}
+    graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=wanted)
     supervisor = _start_gate_and_recorder(env, bag_dir, list(graph.nodes))
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     interrupted = False
