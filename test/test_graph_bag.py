@@ -153,7 +153,7 @@ def run(ros_domain, tmp_path_factory):
         with wall_clock_bound(RUN_TIMEOUT_S, f"graph run of {SCENARIO}"):
             metrics, _ = orchestrate.run_graph_scenario(SCENARIO, out, [f"duration_s={DURATION_S:g}"], record_bag=True)
     codes = json.loads((out / "exit_codes.json").read_text())["exit_codes"]
-    assert codes == {n: 0 for n in graph_nodes()}, f"exit codes {codes}; logs in {out / 'logs'}"
+    assert codes == {n: 0 for n in active_graph_nodes()}, f"exit codes {codes}; logs in {out / 'logs'}"
     messages = read_messages(out / "bag", None)
     report(f"run: {metrics['run']['sim_duration_s']} s simulated in {metrics['run']['wall_s']:.1f} s wall; bag "
            + ", ".join(f"{t} {len(m)}" for t, m in sorted(messages.items())))

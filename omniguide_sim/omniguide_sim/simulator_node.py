@@ -43,7 +43,7 @@ SCHEMA = {
     "mode": "lockstep",
     "real_time_factor": 1.0,
     "duration_s": 0.0,
-    "lockstep_resend_s": 0.25,
+    "lockstep_resend_s": 1.0,
     "lockstep_timeout_s": 2.0,
     "autostart": True,        # False: wait for a std_srvs/Trigger call on ~/start (the orchestrator's start gate)
     "start_delay_s": 0.5,
