@@ -99,8 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(func=_cmd_report)
 
-    from . import bag, calibrate, run, topic
-    for module in (run, topic, bag, calibrate):
+    from . import bag, bench, calibrate, run, topic
+    for module in (run, topic, bag, calibrate, bench):
         module.add_parser(verbs)
     return parser
 

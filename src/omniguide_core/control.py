@@ -21,7 +21,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .dynamics import OmniDynamics
-from .kinematics import as_finite_vector, wheel_matrix_body, wrap_angle
+from .kinematics import wheel_matrix_body, wrap_angle
 from .motor import coulomb_friction
 from .params import STABILITY_LIMIT_KT, ControllerGains, RobotParams
 
@@ -35,11 +35,19 @@ class ControlInputError(ValueError):
 # ------------------------------------------------------------------------------------------
 
 def _vector3(name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
-    """A read-only float copy of a 3-vector, so a state cannot change after it was checked."""
+    """A read-only float copy of a 3-vector, so a state cannot change after it was checked.
+
+    Runs five times per control period: the finiteness check is math.isfinite on the three
+    floats, which costs a quarter of np.all(np.isfinite(v)) (benchmarks/control_law.py)."""
     try:
-        vector = as_finite_vector(name, value, 3).copy()
-    except ValueError as exc:
-        raise ControlInputError(str(exc)) from exc
+        vector = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ControlInputError(f"'{name}' must be 3 numbers, got {value!r}") from exc
+    if vector.shape != (3,):
+        raise ControlInputError(f"'{name}' must have shape (3,), got {vector.shape}")
+    x, y, z = vector.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise ControlInputError(f"'{name}' must be finite, got {vector}")
     vector.flags.writeable = False
     return vector
 

@@ -1,0 +1,249 @@
+"""A graph run for the benchmarks: the orchestrator's pieces (orchestrate.Graph, the supervisor's
+start gate, the run's params file) plus what ``run_graph_scenario`` does not expose:
+
+* a probe in the supervisor's rclpy node that takes, for each /sim/wheel_states and
+  /sim/motor_voltage message, the middleware's timestamps (rmw message info: when the publisher
+  sent it, when this process's DDS reader received it; both the system clock, so one clock for
+  every process on the machine), keyed by the header stamp. The command to the simulator carries
+  the stamp of the wheel state it answers, so latency = received(command k) - sent(wheel state k):
+  from the sim's sample to the command arriving (at the probe, which subscribes to it exactly as
+  the simulator does). Python callback scheduling in the probe does not enter;
+* CPU time per node process from /proc/<pid>/stat (utime + stime), sampled every 0.2 s.
+
+No bag is recorded. Needs the workspace built and sourced (./omniguide bench does that).
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+import _common as common  # noqa: F401  (puts src/ on sys.path)
+from omniguide_cli import orchestrate
+from omniguide_core.scenario import load_scenario, scenario_to_dict
+
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+CPU_SAMPLE_S = 0.2
+PROBE_TOPICS = ("/sim/wheel_states", "/sim/motor_voltage")
+
+
+def graph_ready() -> tuple[bool, str]:
+    """Whether the graph's executables can be found (the workspace is built and sourced)."""
+    try:
+        for package, executable in orchestrate.NODE_EXECUTABLES.values():
+            orchestrate.find_executable(package, executable)
+    except Exception as exc:  # GraphError, ImportError of ament_index
+        return False, str(exc)
+    return True, ""
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a process [s], None once it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()   # after "pid (comm) "
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+@dataclass
+class CpuSampler:
+    """Samples CPU seconds of named processes until stopped."""
+
+    pids: dict[str, int]
+    samples: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.samples = {name: [] for name in self.pids}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            for name, pid in self.pids.items():
+                value = cpu_seconds(pid)
+                if value is not None:
+                    self.samples[name].append((now, value))
+            self._stop.wait(CPU_SAMPLE_S)
+
+    def usage(self, window: tuple[float, float]) -> dict[str, dict]:
+        """CPU per process over the samples inside ``window`` (monotonic seconds)."""
+        result = {}
+        for name, samples in self.samples.items():
+            inside = [s for s in samples if window[0] <= s[0] <= window[1]]
+            if len(inside) < 2:
+                result[name] = {"cpu_percent": None, "cpu_s": None}
+                continue
+            (t0, c0), (t1, c1) = inside[0], inside[-1]
+            result[name] = {"cpu_percent": round(100.0 * (c1 - c0) / (t1 - t0), 1), "cpu_s": round(c1 - c0, 3),
+                            "window_s": round(t1 - t0, 2)}
+        return result
+
+
+class SimClock:
+    """The simulator's 1 Hz /diagnostics (header stamp = simulated time) against their arrival:
+    the real-time factor of a run without the per-period probe."""
+
+    def __init__(self, node) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.samples: list[tuple[float, int]] = []
+        self._subscription = node.create_subscription(DiagnosticArray, "/diagnostics", self._note, 10)
+
+    def _note(self, msg, info) -> None:
+        if any(status.name.startswith("omniguide_sim") for status in msg.status):
+            self.samples.append((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, int(info["received_timestamp"])))
+
+    def real_time_factor(self) -> float | None:
+        running = [s for s in self.samples if s[0] > 0.0]
+        if len(running) < 2:
+            return None
+        (t0, w0), (t1, w1) = running[0], running[-1]
+        return round((t1 - t0) / ((w1 - w0) * 1e-9), 3) if w1 > w0 else None
+
+
+class Probe:
+    """Middleware send/receive times of the loop's messages, by header stamp (first copy only)."""
+
+    def __init__(self, node) -> None:
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node = node
+        self.sent: dict[str, dict[int, int]] = {topic: {} for topic in PROBE_TOPICS}
+        self.received: dict[str, dict[int, int]] = {topic: {} for topic in PROBE_TOPICS}
+        self.compute_us: list[float] = []
+        self.controller_missed: int | None = None
+        self._subscriptions = [node.create_subscription(JointState, topic, self._note(topic), qos)
+                               for topic in PROBE_TOPICS]
+        self._subscriptions.append(node.create_subscription(JointState, "/controller/state", self._state, qos))
+
+    def _note(self, topic: str):
+        sent, received = self.sent[topic], self.received[topic]
+
+        def callback(msg, info) -> None:
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if stamp not in received:
+                received[stamp] = int(info["received_timestamp"])
+                sent[stamp] = int(info["source_timestamp"])
+        return callback
+
+    def _state(self, msg) -> None:
+        values = dict(zip(msg.name, msg.position))
+        if "compute_us" in values:
+            self.compute_us.append(values["compute_us"])
+        if "missed_periods" in values:
+            self.controller_missed = int(values["missed_periods"])
+
+    def matched(self) -> bool:
+        return all(self.node.count_publishers(topic) > 0 for topic in PROBE_TOPICS)
+
+
+def loop_figures(probe: Probe, rate_hz: float, mode: str) -> dict:
+    """Latency, achieved rates and missed periods from the middleware timestamps.
+
+    The simulator stamps every period, so a gap in the wheel-state stamps the probe holds is a
+    message the PROBE lost (its Python executor fell behind), not a missed period: such periods
+    are counted in ``probe_lost`` and left out. Missed periods, among the periods the probe saw:
+    never answered, plus (realtime only: lockstep waits for the answer) answered after the
+    simulator had sent the next period, so applied a period late."""
+    state_sent = probe.sent["/sim/wheel_states"]
+    command_received = probe.received["/sim/motor_voltage"]
+    stamps = sorted(state_sent)
+    if len(stamps) < 3:
+        return {"periods": len(stamps)}
+    period_ns = 1e9 / rate_hz
+    expected = int(round((stamps[-1] - stamps[0]) / period_ns)) + 1
+    latencies, late, unanswered = [], 0, 0
+    for i, stamp in enumerate(stamps):
+        answer = command_received.get(stamp)
+        if answer is None:
+            unanswered += 1
+            continue
+        latencies.append((answer - state_sent[stamp]) * 1e-9)
+        next_is_adjacent = i + 1 < len(stamps) and stamps[i + 1] - stamp < 1.5 * period_ns
+        if mode == "realtime" and next_is_adjacent and answer > state_sent[stamps[i + 1]]:
+            late += 1
+    wall_span = (state_sent[stamps[-1]] - state_sent[stamps[0]]) * 1e-9
+    sim_span = (stamps[-1] - stamps[0]) * 1e-9
+    return {"periods": expected, "seen_by_probe": len(stamps), "probe_lost": expected - len(stamps),
+            "answered": len(latencies), "unanswered": unanswered, "late": late,
+            "missed_periods": unanswered + late,
+            "latency_ms": common.percentiles(latencies, 1e3),
+            "sim_rate_hz": round((expected - 1) / wall_span, 1) if wall_span > 0 else None,
+            "command_rate_hz": round(len(command_received) / wall_span, 1) if wall_span > 0 else None,
+            "real_time_factor": round(sim_span / wall_span, 3) if wall_span > 0 else None,
+            "controller_compute_us": common.percentiles(probe.compute_us),
+            "controller_missed_periods": probe.controller_missed}
+
+
+def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_limit_s: float,
+        probe: bool = True, log=print) -> dict:
+    """One run of the graph; returns loop figures (with ``probe``), CPU per node and wall times."""
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = load_scenario(scenario_name, overrides)
+    scenario_file = out / "scenario.yaml"
+    scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
+    params_file = out / "params.yaml"
+    orchestrate.write_params_file(params_file, orchestrate.build_run_params(scenario, scenario_file, mode))
+    env, _domain_lock = orchestrate.private_ros_env()   # the lock holds the domain id for this run
+    graph = orchestrate.Graph(out, params_file, env)
+    supervisor = orchestrate._start_gate_and_recorder(env, None, list(graph.nodes))
+    the_probe = Probe(supervisor.node) if probe else None
+    sim_clock = SimClock(supervisor.node)
+    sampler = None
+    began = time.monotonic()
+    result: dict = {"scenario": scenario.name, "overrides": list(overrides), "mode": mode,
+                    "rate_hz": scenario.controller_gains().rate_hz, "duration_s": scenario.duration_s,
+                    "domain_id": env["ROS_DOMAIN_ID"]}
+    try:
+        graph.start()
+        supervisor.wait_for_nodes(timeout=orchestrate.STARTUP_TIMEOUT_S, check=graph.handle_deaths)
+        while the_probe is not None and not the_probe.matched():
+            graph.handle_deaths()
+            if time.monotonic() - began > orchestrate.STARTUP_TIMEOUT_S:
+                raise TimeoutError("probe not matched to the loop's publishers")
+            time.sleep(0.05)
+        pids = {name: node.process.pid for name, node in graph.nodes.items()}
+        pids["orchestrator+probe" if probe else "orchestrator"] = os.getpid()
+        sampler = CpuSampler(pids)
+        sampler.start()
+        result["startup_s"] = round(time.monotonic() - began, 2)
+        run_began = time.monotonic()
+        supervisor.start_simulation()
+        sim = graph.nodes["simulator"]
+        while sim.process.poll() is None:
+            graph.handle_deaths(expected={"simulator"})
+            if time.monotonic() - run_began > wall_limit_s:
+                result["timed_out"] = True
+                log(f"[bench] {scenario.name}: wall limit {wall_limit_s:g} s reached, stopping the graph")
+                break
+            time.sleep(0.05)
+        run_ended = time.monotonic()
+        result["run_wall_s"] = round(run_ended - run_began, 2)
+        result["sim_exit_code"] = sim.process.poll()
+    finally:
+        if sampler is not None:
+            sampler.stop()
+        supervisor.settle(0.2)
+        graph.stop()
+        supervisor.close()
+    # the simulator waits start_delay_s before its first period: leave that out of the CPU window
+    window = (run_began + 0.6, run_ended)
+    result["cpu"] = sampler.usage(window) if sampler is not None else {}
+    result["real_time_factor"] = sim_clock.real_time_factor()
+    if the_probe is not None:
+        result["loop"] = loop_figures(the_probe, result["rate_hz"], mode)
+    return result

@@ -1,0 +1,356 @@
+"""accuracy: Tables 3.2 and 3.3 of the thesis (mean and std of the tracking error) for
+experiment_line and experiment_via_points, across controllers, feedback sources and plants.
+
+Both error definitions, after the scenario's transient and over the whole run:
+time-indexed |p(t) - p_ref(t)| and cross-track (distance from p(t) to the reference path).
+
+Core model (runner.simulate, RK4 plant, exact wheel speeds): controller in {kinematic,
+backstepping, adaptive} x feedback in {truth, odom} x plant in {nominal, k 40 % low, payload
++30 kg}. The model has nothing random: each configuration is run once from the scenario's
+start, and the seed does not enter. For a spread that means something, a Monte Carlo over
+seeds perturbs the START POSE (the thesis placed the robot by hand): x, y ~ N(0, 5 cm), theta ~
+N(0, 3 deg), drawn from numpy's default_rng(seed); mean +- std over the seeds of each run's
+mean error. The Monte Carlo runs the adaptive law on odom feedback (the thesis's experiments),
+every plant; the other configurations are run from the scenario's start only (the spread the
+start pose causes after the transient is small, see the adaptive rows). The model has no floor (no slip), and runs ``fused`` as ``odom``: neither is run
+on it.
+
+Graph (the ROS nodes, PyBullet, encoder quantisation, lockstep, run_graph_scenario with a bag):
+a smaller subset, listed in the results. Deterministic too (no ZigBee in the loop): one run each.
+Low floor friction is a graph-only case; the friction at which the wheels can slip at all is
+computed and the run uses a value below it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+import _common as common
+from omniguide_core.metrics import tracking_metrics
+from omniguide_core.params import RobotParams
+from omniguide_core.runner import simulate
+from omniguide_core.scenario import load_scenario
+
+SCENARIOS = ("experiment_line", "experiment_via_points")
+THESIS = {"experiment_line": {"table": "3.2", "mean_cm": 8.874, "std_cm": 4.223},
+          "experiment_via_points": {"table": "3.3", "mean_cm": 9.248, "std_cm": 5.086}}
+CONTROLLERS = ("kinematic", "backstepping", "adaptive")
+FEEDBACKS = ("truth", "odom")
+NOMINAL = RobotParams()
+PAYLOAD_KG = 30.0
+PLANTS = {
+    "nominal": [],
+    "k_40pct_low": ["plant.k=0.009"],
+    "payload_30kg": [f"plant.mass={NOMINAL.mass + PAYLOAD_KG:g}",
+                     f"plant.inertia={NOMINAL.body_inertia * (NOMINAL.mass + PAYLOAD_KG) / NOMINAL.mass:.4g}"],
+}
+START_SIGMA = (0.05, 0.05, math.radians(3.0))
+MODEL_PHYSICS_HZ = 100.0      # one RK4 step per 10 ms period (ZOH); checked against 1 kHz in the results
+G = 9.81
+SAME_CM = 0.01                # differences below 0.1 mm between two controllers are not a finding
+
+
+def slip_threshold_mu(params: RobotParams) -> float:
+    """The floor friction below which a wheel can slip at all: the largest rim force the motor
+    can exert (k u_max / r, at stall) over the wheel's normal load M g / 4."""
+    max_traction = params.motor_gain * params.voltage_limit / params.wheel_radius
+    return max_traction / (params.mass * G / 4.0)
+
+
+def low_friction_mu(params: RobotParams) -> float:
+    """Well inside the slipping range: 80 % of the threshold, rounded down to 0.005."""
+    return math.floor(0.8 * slip_threshold_mu(params) / 0.005) * 0.005
+
+
+# ------------------------------------------------------------------------------ core model
+
+def _errors(record, transient_s: float) -> dict:
+    after = tracking_metrics(record, transient_s)
+    whole = tracking_metrics(record, 0.0)
+    keys = ("mean_cm", "std_cm", "cross_track_mean_cm", "cross_track_std_cm", "max_cm", "heading_rms_deg")
+    result = {k: round(after[k], 5) for k in keys}
+    result.update({f"whole_{k}": round(whole[k], 4) for k in ("mean_cm", "std_cm", "cross_track_mean_cm",
+                                                               "cross_track_std_cm")})
+    result["saturated_fraction"] = round(float(np.mean(record.saturated)), 4)
+    result["beta_hat_final_ratio"] = round(float(record.beta_hat[-1] / NOMINAL.beta), 4)
+    return result
+
+
+def model_job(job: tuple) -> tuple:
+    """(key, seed or None) -> (key, seed, errors). seed None = the scenario's own start."""
+    key, seed, physics_hz = job
+    scenario_name, controller, feedback, plant = key
+    scenario = load_scenario(scenario_name, [f"controller.type={controller}", f"controller.feedback={feedback}",
+                                             *PLANTS[plant]])
+    if seed is not None:
+        rng = np.random.default_rng(seed)
+        start = np.asarray(scenario.initial_pose) + rng.normal(0.0, START_SIGMA)
+        scenario = dataclasses.replace(scenario, initial_pose=tuple(float(v) for v in start), seed=seed)
+    record = simulate(scenario, NOMINAL, physics_hz=physics_hz)
+    return key, seed, _errors(record, scenario.transient_s)
+
+
+def run_model(quick: bool, deadline: common.Deadline) -> dict:
+    if quick:
+        keys = [(s, c, "odom", p) for s in SCENARIOS for c in ("backstepping", "adaptive") for p in ("nominal", "k_40pct_low")]
+        seeds = list(range(3))
+        mc_keys = [k for k in keys if k[1] == "adaptive" and k[3] == "nominal"]
+    else:
+        keys = [(s, c, f, p) for s in SCENARIOS for c in CONTROLLERS for f in FEEDBACKS for p in PLANTS]
+        seeds = list(range(20))
+        mc_keys = [k for k in keys if k[1] == "adaptive" and k[2] == "odom"]
+    jobs = [(k, None, MODEL_PHYSICS_HZ) for k in keys]
+    # the physics-rate check: one configuration per scenario at the model runner's default 1 kHz
+    jobs += [((s, "adaptive", "odom", "nominal"), None, 1000.0) for s in (SCENARIOS[:1] if quick else SCENARIOS)]
+    jobs += [(k, s, MODEL_PHYSICS_HZ) for s in seeds for k in mc_keys]
+    workers = max(1, min(2, len(os.sched_getaffinity(0))))
+    began = time.monotonic()
+    with multiprocessing.get_context("fork").Pool(workers) as pool:
+        # in order: the deterministic runs first, the Monte Carlo seeds after; stop at the deadline
+        outputs = common.collect_until(pool.imap(model_job, jobs, chunksize=1), deadline)
+        pool.terminate()
+    wall = time.monotonic() - began
+    deterministic, monte_carlo, check = {}, {}, {}
+    for (job, (key, seed, errors)) in zip(jobs, outputs):
+        name = "/".join(key)
+        if job[2] != MODEL_PHYSICS_HZ:
+            check[name] = errors
+        elif seed is None:
+            deterministic[name] = errors
+        else:
+            monte_carlo.setdefault(name, []).append(errors)
+    mc_summary = {name: {metric: common.mean_std([run[metric] for run in runs])
+                         for metric in ("mean_cm", "std_cm", "cross_track_mean_cm", "cross_track_std_cm",
+                                        "whole_mean_cm", "whole_cross_track_mean_cm")}
+                  for name, runs in monte_carlo.items()}
+    physics_check = {name: {"mean_cm_1khz": errors["mean_cm"], "mean_cm_model_rate": deterministic[name]["mean_cm"],
+                            "abs_difference_cm": round(abs(errors["mean_cm"] - deterministic[name]["mean_cm"]), 6)}
+                     for name, errors in check.items() if name in deterministic}
+    return {"physics_hz": MODEL_PHYSICS_HZ, "physics_check_vs_1khz": physics_check,
+            "start_sigma_m_m_rad": START_SIGMA, "seeds": seeds, "runs": len(outputs), "runs_planned": len(jobs),
+            "stopped_at_deadline": len(outputs) < len(jobs), "workers": workers,
+            "wall_s": round(wall, 1), "deterministic": deterministic, "monte_carlo": mc_summary}
+
+
+# ------------------------------------------------------------------------------ graph subset
+
+def graph_subset(quick: bool) -> list[tuple[str, str, str, str, list[str]]]:
+    """(scenario, controller, feedback, plant label, overrides)."""
+    mu = low_friction_mu(NOMINAL)
+    if quick:
+        return [("experiment_line", "adaptive", "odom", "nominal (25 s)", ["duration_s=25"])]
+    cases = [("experiment_line", "adaptive", "odom", plant, PLANTS[plant]) for plant in PLANTS]
+    cases.append(("experiment_line", "adaptive", "odom", f"floor mu {mu:g}", [f"plant.floor_mu={mu:g}"]))
+    cases.append(("experiment_via_points", "adaptive", "odom", "nominal", []))
+    if localization_in_graph():
+        # ZigBee noise makes a fused run random: a few seeds
+        cases += [("experiment_line", "adaptive", "fused", f"nominal seed {seed}", [f"seed={seed}"]) for seed in (1, 2)]
+    return cases
+
+
+def localization_in_graph() -> bool:
+    from omniguide_cli import orchestrate
+    return any(package == "omniguide_localization" for package, _ in orchestrate.NODE_EXECUTABLES.values())
+
+
+GRAPH_RUN_ESTIMATE_S = {"odom": 55.0, "fused": 105.0}   # wall per graph run on an idle 2-core machine
+QUICK_GRAPH_RUN_ESTIMATE_S = 35.0                        # the 25 s run of --quick
+
+
+def run_graph(quick: bool, out: Path, deadline: common.Deadline) -> dict:
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    import _graph
+    ready, why = _graph.graph_ready()
+    if not ready:
+        return {"skipped": f"the graph is not available: {why}"}
+    from omniguide_cli.bag import read_messages
+    from omniguide_cli.orchestrate import run_graph_scenario
+    from omniguide_cli.report import record_from_messages
+    rows, failed, skipped = [], [], []
+    for scenario, controller, feedback, plant, extra in graph_subset(quick):
+        if not deadline.allows(QUICK_GRAPH_RUN_ESTIMATE_S if quick else GRAPH_RUN_ESTIMATE_S[feedback]):
+            skipped.append(f"{scenario} {controller} {feedback} {plant}")
+            continue
+        overrides = [f"controller.type={controller}", f"controller.feedback={feedback}", *extra]
+        run_dir = out / f"{scenario}_{controller}_{feedback}_{plant.split()[0]}_{len(rows)}"
+        began = time.monotonic()
+        try:
+            metrics, _ = run_graph_scenario(scenario, run_dir, overrides=overrides, record_bag=True)
+            record = record_from_messages(read_messages(run_dir / "bag", None), feedback)
+            errors = _errors(record, load_scenario(scenario, overrides).transient_s)
+        except Exception as exc:  # a failed run is a result too; the others still run
+            failed.append({"scenario": scenario, "controller": controller, "feedback": feedback, "plant": plant,
+                           "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[:300]})
+            print(f"[bench] graph {scenario} {controller} {feedback} {plant}: FAILED {failed[-1]['error']}", flush=True)
+            continue
+        run = metrics.get("run", {})
+        rows.append({"scenario": scenario, "controller": controller, "feedback": feedback, "plant": plant,
+                     "overrides": overrides, "errors": errors, "lockstep_rtf": run.get("rtf"),
+                     "missed_periods": metrics.get("control", {}).get("missed_periods"),
+                     "wall_s": round(time.monotonic() - began, 1)})
+        print(f"[bench] graph {scenario} {controller} {feedback} {plant}: mean {errors['mean_cm']:.3f} cm, "
+              f"cross-track {errors['cross_track_mean_cm']:.3f} cm ({rows[-1]['wall_s']} s)", flush=True)
+    result = {"runs": rows, "failed": failed, "skipped_for_time": skipped}
+    if not any(c[2] == "fused" for c in graph_subset(quick)):
+        result["fused"] = ("not run: " + ("--quick" if quick and localization_in_graph() else
+                                          "the localization nodes (/odometry/filtered) are not in the graph"))
+    return result
+
+
+def main() -> None:
+    args = common.arguments(__doc__.splitlines()[0])
+    began, started = time.monotonic(), common.now_iso()
+    out = Path(args.json).parent / "accuracy_runs" if args.json else Path("/tmp/omniguide_bench/accuracy_runs")
+    deadline = common.Deadline(args.budget_s)
+    # the model gets at most 40 % of the budget (30 % quick): the graph subset is the scarcer evidence
+    share = 0.3 if args.quick else 0.4
+    model = run_model(args.quick, common.Deadline(None if args.budget_s is None else share * args.budget_s))
+    print(f"[bench] model: {model['runs']} of {model['runs_planned']} runs in {model['wall_s']} s", flush=True)
+    graph = run_graph(args.quick, out, deadline)
+    results = {"thesis": THESIS, "slip_threshold_mu": round(slip_threshold_mu(NOMINAL), 4),
+               "low_friction_mu": low_friction_mu(NOMINAL), "model": model, "graph": graph}
+    line = model["deterministic"].get("experiment_line/adaptive/odom/nominal", {})
+    via = model["deterministic"].get("experiment_via_points/adaptive/odom/nominal", {})
+    graph_line = next((r["errors"] for r in graph.get("runs", []) if r["scenario"] == "experiment_line"), {})
+    summary = (f"adaptive/odom/nominal on the model: line {line.get('mean_cm', float('nan')):.4f} cm, via points "
+               f"{via.get('mean_cm', float('nan')):.4f} cm mean; graph line {graph_line.get('mean_cm', float('nan')):.3f} cm "
+               f"(thesis {THESIS['experiment_line']['mean_cm']} / {THESIS['experiment_via_points']['mean_cm']} cm)")
+    common.finish("accuracy", args, began, started, results, summary)
+
+
+# ------------------------------------------------------------------------------ Markdown
+
+def _pm(stats: dict, digits: int = 3) -> str:
+    return f"{stats['mean']:.{digits}g} ± {stats['std']:.{digits}g} (n={stats['n']})"
+
+
+def render(document: dict) -> str:
+    r = document["results"]
+    model = r["model"]
+    lines = [
+        "Tracking error in cm. **after**: after the scenario's transient (line 15 s, via points 5 s), "
+        "**whole**: the whole run (the thesis's 4900 / 5400 samples cover the whole run; it does not say which "
+        "definition or interval it used). t-idx = time-indexed distance to the reference, x-track = distance to "
+        "the path.",
+        "",
+        f"Core model: RK4 plant at {model['physics_hz']:g} Hz (against the runner's default 1 kHz: "
+        + ", ".join(f"{name} differs by {c['abs_difference_cm']:.2g} cm" for name, c in model["physics_check_vs_1khz"].items())
+        + f"), exact wheel speeds, no floor. {model['runs']} runs on {model['workers']} workers in {model['wall_s']:g} s"
+        + (f" (**stopped at the time budget**: {model['runs_planned'] - model['runs']} planned runs not done; the "
+           "Monte Carlo n per row says how many seeds made it)." if model.get("stopped_at_deadline") else "."),
+        (f"Deterministic: every configuration gives the same numbers for any seed (nothing in it is random). "
+         f"Monte Carlo: {len(model['seeds'])} seeds, each perturbing the start pose by N(0, "
+         f"{model['start_sigma_m_m_rad'][0] * 100:g} cm) in x and y and N(0, "
+         f"{math.degrees(model['start_sigma_m_m_rad'][2]):g} deg) in heading; mean ± std over seeds of the run's mean "
+         "(the adaptive law on odom feedback; 'not run' elsewhere, to keep the benchmark within its time)."),
+    ]
+    for scenario in SCENARIOS:
+        thesis = r["thesis"][scenario]
+        rows = []
+        for name, d in model["deterministic"].items():
+            s, controller, feedback, plant = name.split("/")
+            if s != scenario:
+                continue
+            mc = model["monte_carlo"].get(name)
+            rows.append([controller, feedback, plant, d["mean_cm"], d["std_cm"], d["cross_track_mean_cm"],
+                         d["cross_track_std_cm"], d["whole_mean_cm"], d["whole_cross_track_mean_cm"],
+                         _pm(mc["mean_cm"]) if mc else "not run", _pm(mc["cross_track_mean_cm"]) if mc else "not run",
+                         d["saturated_fraction"]])
+        lines += ["", f"**{scenario}** (thesis Table {thesis['table']}: mean {thesis['mean_cm']} cm, std "
+                      f"{thesis['std_cm']} cm), core model:", "",
+                  common.table(["controller", "feedback", "plant", "t-idx mean after", "t-idx std after",
+                                "x-track mean after", "x-track std after", "t-idx mean whole", "x-track mean whole",
+                                "MC t-idx mean after", "MC x-track mean after", "saturated fraction"], rows)]
+    graph = r["graph"]
+    if "skipped" in graph:
+        lines += ["", f"Graph subset: not run: {graph['skipped']}."]
+    else:
+        rows = [[g["scenario"], g["controller"], g["feedback"], g["plant"], g["errors"]["mean_cm"], g["errors"]["std_cm"],
+                 g["errors"]["cross_track_mean_cm"], g["errors"]["cross_track_std_cm"], g["errors"]["whole_mean_cm"],
+                 g["errors"]["whole_cross_track_mean_cm"], g["lockstep_rtf"], g["missed_periods"]]
+                for g in graph["runs"]]
+        lines += ["", (f"Graph subset (simulator with PyBullet, bridge with 18-bit QEP and 12-bit DAC, controller node; "
+                       f"lockstep; one run each, deterministic). Wheels can slip only below floor mu "
+                       f"{r['slip_threshold_mu']:.3f} (24 V at stall over a quarter of the weight), so mu = 0.3 would "
+                       f"change nothing: the low-friction run uses mu = {r['low_friction_mu']:g}."
+                       + (f" Fused feedback: {graph['fused']}." if "fused" in graph else
+                          " Fused runs: ZigBee noise makes them random, one row per seed; their error includes "
+                          "whatever the ZigBee initialisation leaves.")), "",
+                  common.table(["scenario", "controller", "feedback", "plant", "t-idx mean after", "t-idx std after",
+                                "x-track mean after", "x-track std after", "t-idx mean whole", "x-track mean whole",
+                                "lockstep rtf", "missed periods"], rows)]
+        for f in graph.get("failed", []):
+            lines.append(f"\n**FAILED** graph run {f['scenario']} {f['controller']} {f['feedback']} {f['plant']}: {f['error']}")
+        if graph.get("skipped_for_time"):
+            lines.append("\n**Not run (time budget)**: " + "; ".join(graph["skipped_for_time"]))
+    lines += ["", _verdict(r)]
+    return "\n".join(lines)
+
+
+def _verdict(r: dict) -> str:
+    model = r["model"]["deterministic"]
+    parts = []
+    for scenario in SCENARIOS:
+        thesis = r["thesis"][scenario]
+        ours = model.get(f"{scenario}/adaptive/odom/nominal")
+        if ours:
+            parts.append(f"{scenario}: the model tracks to {ours['mean_cm']:.3g} cm after the transient "
+                         f"({ours['whole_mean_cm']:.3g} cm over the whole run, catch-up included) against the thesis's "
+                         f"{thesis['mean_cm']} cm measured on the real robot")
+    graph_runs = r["graph"].get("runs", [])
+    nominal_graph = [g for g in graph_runs if g["plant"].startswith("nominal")]
+    if nominal_graph:
+        g = nominal_graph[0]
+        parts.append(f"on the graph (encoder quantisation, PyBullet) the same case gives {g['errors']['mean_cm']:.3g} cm. "
+                     "These are simulations without the real robot's slip, backlash, floor and sensor noise: they "
+                     "beat the thesis by orders of magnitude and say nothing yet about the hardware")
+    return "Reading: " + "; ".join(parts) + "."
+
+
+def behind(document: dict) -> list[str]:
+    r = document["results"]
+    items = []
+    det = r["model"]["deterministic"]
+    for name, d in det.items():
+        scenario, controller, feedback, plant = name.split("/")
+        thesis = r["thesis"][scenario]["mean_cm"]
+        if d["mean_cm"] > thesis:
+            items.append(f"{name} on the model: mean error {d['mean_cm']:.2f} cm after the transient, above the "
+                         f"thesis's {thesis} cm")
+    for scenario in SCENARIOS:
+        for feedback in FEEDBACKS:
+            for plant in PLANTS:
+                adaptive = det.get(f"{scenario}/adaptive/{feedback}/{plant}")
+                backstepping = det.get(f"{scenario}/backstepping/{feedback}/{plant}")
+                if adaptive and backstepping and adaptive["mean_cm"] > backstepping["mean_cm"] + SAME_CM:
+                    items.append(f"{scenario}, {feedback}, {plant}: the adaptive law ({adaptive['mean_cm']:.4g} cm) "
+                                 f"does not beat the non-adaptive backstepping law ({backstepping['mean_cm']:.4g} cm) "
+                                 "on the model")
+    for g in r["graph"].get("runs", []):
+        thesis = r["thesis"][g["scenario"]]["mean_cm"]
+        if g["errors"]["mean_cm"] > thesis:
+            items.append(f"graph {g['scenario']} {g['controller']} {g['plant']}: mean {g['errors']['mean_cm']:.2f} cm, "
+                         f"above the thesis's {thesis} cm")
+    if "skipped" in r["graph"]:
+        items.append(f"not measured: the graph subset: {r['graph']['skipped']}")
+    elif "fused" in r["graph"]:
+        items.append(f"not measured: feedback = fused on the graph: {r['graph']['fused'].removeprefix('not run: ')}")
+    for f in r["graph"].get("failed", []):
+        items.append(f"graph run {f['scenario']} {f['controller']} {f['feedback']} {f['plant']} FAILED: {f['error']}")
+    for case in r["graph"].get("skipped_for_time", []):
+        items.append(f"not measured: graph run {case}: skipped at the time budget")
+    if r["model"].get("stopped_at_deadline"):
+        items.append(f"not measured: {r['model']['runs_planned'] - r['model']['runs']} core-model runs of the Monte Carlo "
+                     "(stopped at the time budget)")
+    items.append("not measured: feedback = fused on the core model (it has no ZigBee; the runner runs it as odom)")
+    return items
+
+if __name__ == "__main__":
+    main()
