@@ -42,6 +42,7 @@ NODE_EXECUTABLES = {
     "ekf": ("omniguide_localization", "ekf"),
 }
 STOP_GRACE_S = 5.0
+LOCKSTEP_WATCHDOG_TIMEOUT_MS = 500
 STARTUP_TIMEOUT_S = 60.0
 
 
@@ -274,6 +275,12 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
     params_file = out / "params.yaml"
     node_params = build_run_params(scenario, scenario_file, mode)
+    if mode == "lockstep":
+        # In lockstep simulated time waits for the slowest node, so a wall-clock stall of a loaded
+        # machine (seen: > 100 ms at load average 10) is not a dead controller; the watchdog
+        # tripping then would hand the sim a 0 V period and break determinism.
+        bridge = node_params["bridge"]
+        bridge["watchdog_timeout_ms"] = max(int(bridge["watchdog_timeout_ms"]), LOCKSTEP_WATCHDOG_TIMEOUT_MS)
     write_params_file(params_file, node_params)
     env, domain_lock = private_ros_env()
     bag_dir = out / "bag" if record_bag else None
