@@ -304,13 +304,42 @@ def _verdict(r: dict) -> str:
             parts.append(f"{scenario}: the model tracks to {ours['mean_cm']:.3g} cm after the transient "
                          f"({ours['whole_mean_cm']:.3g} cm over the whole run, catch-up included) against the thesis's "
                          f"{thesis['mean_cm']} cm measured on the real robot")
+    pairs = [(name, d["mean_cm"], model[name.replace("/adaptive/", "/backstepping/")]["mean_cm"])
+             for name, d in model.items() if "/adaptive/" in name and name.replace("/adaptive/", "/backstepping/") in model]
+    if pairs:
+        name, a, b = max(pairs, key=lambda p: abs(p[1] - p[2]))
+        conclusion = (", so on this model, with these gains, adaptation buys next to nothing: the benefit the thesis "
+                      "claims is not visible here" if abs(a - b) < SAME_CM else "")
+        parts.append(f"adaptive against non-adaptive backstepping: the largest difference in mean error over the model "
+                     f"matrix is {abs(a - b):.3g} cm ({name}: {a:.3g} against {b:.3g} cm){conclusion}")
+    kinematic = [(n, d["mean_cm"]) for n, d in model.items() if "/kinematic/" in n]
+    others = [d["mean_cm"] for n, d in model.items() if "/kinematic/" not in n]
+    if kinematic and others:
+        n, worst = max(kinematic, key=lambda p: p[1])
+        verdict = "the worst of the three" if worst > max(others) else "not the worst"
+        parts.append(f"the kinematic baseline is {verdict} (up to {worst:.3g} cm, {n}; the dynamic laws up to "
+                     f"{max(others):.3g} cm)")
     graph_runs = r["graph"].get("runs", [])
-    nominal_graph = [g for g in graph_runs if g["plant"].startswith("nominal")]
+    nominal_graph = [g for g in graph_runs if g["plant"].startswith("nominal") and g["feedback"] == "odom"]
     if nominal_graph:
         g = nominal_graph[0]
-        parts.append(f"on the graph (encoder quantisation, PyBullet) the same case gives {g['errors']['mean_cm']:.3g} cm. "
+        parts.append(f"on the graph (encoder quantisation, PyBullet) {g['scenario']} gives {g['errors']['mean_cm']:.3g} cm. "
                      "These are simulations without the real robot's slip, backlash, floor and sensor noise: they "
                      "beat the thesis by orders of magnitude and say nothing yet about the hardware")
+    slipping = [g for g in graph_runs if g["plant"].startswith("floor")]
+    for g in slipping:
+        parts.append(f"on a slippery floor ({g['plant']}) the odometry the controller follows drifts from the truth and "
+                     f"the error grows to {g['errors']['mean_cm']:.3g} cm: dead reckoning alone cannot see slip")
+    fused = [g for g in graph_runs if g["feedback"] == "fused"]
+    odom_line = next((g for g in nominal_graph if g["scenario"] == "experiment_line"), None)
+    if fused:
+        values = ", ".join(f"{g['errors']['mean_cm']:.3g} cm time-indexed / {g['errors']['cross_track_mean_cm']:.3g} cm "
+                           f"cross-track ({g['plant']})" for g in fused)
+        worse = odom_line is not None and all(g["errors"]["mean_cm"] > odom_line["errors"]["mean_cm"] for g in fused)
+        parts.append(f"with fused feedback (ZigBee + odometry EKF) the line gives {values}"
+                     + (f": worse than with odometry ({odom_line['errors']['mean_cm']:.3g} cm), which is nearly exact in "
+                        "simulation; the controller follows the fused pose, so the error is mostly the fused pose's own"
+                        if worse else ""))
     return "Reading: " + "; ".join(parts) + "."
 
 
@@ -336,7 +365,7 @@ def behind(document: dict) -> list[str]:
     for g in r["graph"].get("runs", []):
         thesis = r["thesis"][g["scenario"]]["mean_cm"]
         if g["errors"]["mean_cm"] > thesis:
-            items.append(f"graph {g['scenario']} {g['controller']} {g['plant']}: mean {g['errors']['mean_cm']:.2f} cm, "
+            items.append(f"graph {g['scenario']} {g['controller']} {g['feedback']} {g['plant']}: mean {g['errors']['mean_cm']:.2f} cm, "
                          f"above the thesis's {thesis} cm")
     if "skipped" in r["graph"]:
         items.append(f"not measured: the graph subset: {r['graph']['skipped']}")

@@ -114,7 +114,7 @@ def main() -> None:
         common.finish("cost", args, began, started, {"skipped": f"the graph is not available: {why}"}, f"SKIPPED: {why}")
         return
     duration = 4.0 if args.quick else 10.0
-    rates = (100, 1000) if args.quick else RATES_HZ
+    rates = (100,) if args.quick else RATES_HZ
     by_rate, skipped = [], []
     deadline = common.Deadline(args.budget_s)
     for rate in rates:

@@ -34,7 +34,7 @@ def main() -> None:
         results = {"skipped": f"the graph is not available: {why}"}
         common.finish("loop", args, began, started, results, f"SKIPPED: {why}")
         return
-    rates = (100, 1000) if args.quick else RATES_HZ
+    rates = (100,) if args.quick else RATES_HZ
     duration = 4.0 if args.quick else 10.0
     realtime, skipped = [], []
     deadline = common.Deadline(args.budget_s)
@@ -109,9 +109,10 @@ def _verdict(runs: list[dict]) -> str:
         period_ms = 1e3 / rate
         achieved = loop["sim_rate_hz"] or 0.0
         ok = loop["missed_periods"] == 0 and achieved >= 0.98 * rate
+        periods = loop["latency_ms"]["p99"] / period_ms
+        share = f"{periods:.0%} of a period" if periods < 2 else f"{periods:.0f} periods"
         parts.append(f"{rate:g} Hz {'holds' if ok else 'does NOT hold'} (achieved {achieved:g} Hz, "
-                     f"{loop['missed_periods']} missed, p99 latency {loop['latency_ms']['p99']:.2f} ms "
-                     f"= {loop['latency_ms']['p99'] / period_ms:.0%} of a period)")
+                     f"{loop['missed_periods']} missed, p99 latency {loop['latency_ms']['p99']:.2f} ms = {share})")
     return "Verdict: " + "; ".join(parts) + "."
 
 
@@ -127,7 +128,7 @@ def behind(document: dict) -> list[str]:
             items.append(f"realtime at {rate:g} Hz is not held: the simulator achieved {loop['sim_rate_hz']} Hz and "
                          f"{loop['missed_periods']} of {loop['periods']} periods were missed (unanswered "
                          f"{loop['unanswered']}, answered after the next period began {loop['late']}); "
-                         f"latency p99 {loop['latency_ms'].get('p99')} ms. The thesis's ISR runs at 1 kHz")
+                         f"latency p99 {loop['latency_ms'].get('p99')} ms")
     items += [f"not measured: {case} (time budget)" for case in r.get("skipped_for_time", [])]
     lock = r["lockstep"]["loop"]
     if (lock.get("real_time_factor") or 0.0) < 1.0:
