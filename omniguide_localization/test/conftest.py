@@ -7,7 +7,6 @@ are stopped with SIGINT (they must exit 0) at the end of the module.
 """
 from __future__ import annotations
 
-import fcntl
 import os
 import signal
 import subprocess
@@ -23,8 +22,6 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[2]
 SOURCE_PATHS = [REPO / "src", REPO / "omniguide_localization", REPO / "omniguide_control"]
-LOCK_DIR = Path(tempfile.gettempdir()) / "omniguide-dds-domains"
-DOMAIN_IDS = range(1, 101)   # Fast DDS ports stay clear of the ephemeral range
 NODE_MODULES = {
     "zigbee_emulator": "omniguide_localization.zigbee_emulator_node",
     "localizer": "omniguide_localization.localizer_node",
@@ -33,18 +30,7 @@ NODE_MODULES = {
 }
 
 
-def _claim_domain(seed: int):
-    LOCK_DIR.mkdir(exist_ok=True)
-    for k in range(len(DOMAIN_IDS)):
-        domain = DOMAIN_IDS[(seed + k) % len(DOMAIN_IDS)]
-        handle = open(LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        return domain, handle
-    raise RuntimeError("every DDS domain id 1..100 is taken")
+from omniguide_cli.dds import claim_domain_id as _claim_domain  # noqa: E402  (the one lock-file claim)
 
 
 @pytest.fixture(scope="module")
