@@ -237,7 +237,7 @@ def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_lim
     finally:
         if sampler is not None:
             sampler.stop()
-        supervisor.settle(0.2)
+        supervisor.settle(0.3)
         graph.stop()
         supervisor.close()
     # the simulator waits start_delay_s before its first period: leave that out of the CPU window

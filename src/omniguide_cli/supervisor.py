@@ -20,6 +20,9 @@ LOOP_TOPICS = ["/clock", "/sim/wheel_states", "/sim/ground_truth", "/sim/motor_v
                "/odom", "/wheel_cmd", "/controller/state", "/controller/reference"]
 
 
+HOUSEKEEPING_TOPICS = frozenset({"/diagnostics", "/rosout", "/parameter_events"})
+
+
 class Supervisor:
     def __init__(self, bag_dir: Path | None, expected_nodes: list[str], expected_topics: list[str] | None = None,
                  domain_id: int | None = None) -> None:
@@ -73,9 +76,26 @@ class Supervisor:
                 raise TimeoutError("the simulator did not answer /simulator/start")
             time.sleep(0.01)
 
-    def settle(self, seconds: float) -> None:
-        """Let the last messages of the run reach the recorder."""
-        time.sleep(seconds)
+    def settle(self, quiet_s: float, max_s: float = 5.0) -> None:
+        """Let the last messages of the run reach the recorder: wait until nothing new has arrived
+        for ``quiet_s`` (a loaded machine can take longer than any fixed pause), at most ``max_s``."""
+        if self.recorder is None:
+            time.sleep(quiet_s)
+            return
+        deadline = time.monotonic() + max_s
+        last = self._loop_counts()
+        quiet_since = time.monotonic()
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+            now = self._loop_counts()
+            if now != last:
+                last, quiet_since = now, time.monotonic()
+            elif time.monotonic() - quiet_since >= quiet_s:
+                return
+
+    def _loop_counts(self) -> dict[str, int]:
+        # Periodic housekeeping topics never go quiet; only the loop's traffic tells the run is over.
+        return {t: n for t, n in self.recorder.counts.items() if t not in HOUSEKEEPING_TOPICS}
 
     def close(self) -> None:
         if self.recorder is not None:
