@@ -28,3 +28,14 @@ def drive_torque(voltage: np.ndarray, omega: np.ndarray, params: RobotParams) ->
     voltage = np.asarray(voltage, dtype=float)
     omega = np.asarray(omega, dtype=float)
     return params.motor_gain * voltage - params.viscous_friction * omega - coulomb_friction(omega, params)
+
+
+def brake_torque(omega: np.ndarray, holding_torque: float, smoothing: float) -> np.ndarray:
+    """The fail-safe wheel brake [Nm]: a dry-friction torque opposing the spin, tanh-smoothed.
+
+    Not in the thesis: a tour-guide robot in a crowd must stop when its controller dies, and at
+    0 V the platform of Table 3.1 only loses speed through c (about 12 s from 0.2 m/s). The brake
+    is spring-applied (it holds when not released), like the brakes on commercial AGV drives.
+    """
+    omega = np.asarray(omega, dtype=float)
+    return holding_torque * np.tanh(omega / smoothing)

@@ -32,12 +32,13 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from .kinematics import rotation, wheel_matrix_body, wrap_angle
-from .motor import drive_torque
+from .motor import brake_torque, drive_torque
 from .params import RobotParams
 
 GRAVITY = 9.81                     # [m/s^2]
 WHEEL_COUNT = 4
 DEFAULT_SLIP_STIFFNESS = 1.0e4     # b [N s/m]: 1.8 N of traction (6 V) slips only 0.18 mm/s
+DEFAULT_BRAKE_TORQUE = 0.5         # [Nm] per wheel: about 0.4 m/s^2 of braking (0.2 m/s to rest in 0.5 s), far below wheel lock
 
 # Collision box of the chassis; its bottom rests on the floor. Only the height matters: the CoM
 # sits at its half height, where the tractions are applied (no pitching moment by construction).
@@ -89,7 +90,7 @@ def _finite_scalar(name: str, value: float, minimum: float, inclusive: bool) -> 
 
 def implicit_wheel_step(omega: np.ndarray, contact_speed: np.ndarray, voltage: np.ndarray,
                         params: RobotParams, dt: float, slip_stiffness: float,
-                        traction_limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        traction_limit: np.ndarray, brake: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """One backward-Euler step of the wheel spin (3.10) under slip traction; (omega_next, T).
 
     (3.10): I_w omega_dot = tau(u, omega) - r T with tau = k u - c omega - f(omega)
@@ -101,14 +102,20 @@ def implicit_wheel_step(omega: np.ndarray, contact_speed: np.ndarray, voltage: n
     at b = 1e4) is far beyond an explicit 1 kHz step. If the sticking solution needs more than
     mu N, T is clamped to +-mu N (same sign) and omega_next recomputed; that clamp is consistent
     (the slip keeps the sign of T) because b s(T) decreases in T.
+
+    ``brake`` [Nm] is the holding torque of the applied wheel brake (``motor.brake_torque``; 0
+    when released), subtracted from tau and linearised with it.
     """
     r = params.wheel_radius
     b = slip_stiffness
     # A difference quotient of drive_torque keeps (3.10) in one place; its step is far inside
     # the tanh width of the smoothed Coulomb term.
     h = 1e-3 * params.coulomb_smoothing
-    tau = drive_torque(voltage, omega, params)
-    tau_slope = (drive_torque(voltage, omega + h, params) - tau) / h
+    def wheel_torque(w: np.ndarray) -> np.ndarray:
+        return drive_torque(voltage, w, params) - brake_torque(w, brake, params.coulomb_smoothing)
+
+    tau = wheel_torque(omega)
+    tau_slope = (wheel_torque(omega + h) - tau) / h
     inertia_rate = params.wheel_inertia / dt
     # With the traction left out the step reads  damping * omega_next = free_term - r T.
     damping = inertia_rate - tau_slope
@@ -134,19 +141,24 @@ class PyBulletPlant:
         physics_hz: physics rate [Hz]; ``step`` advances one period 1 / physics_hz.
         gui: open the PyBullet GUI instead of DIRECT mode.
         slip_stiffness: b [N s/m] of the slip law T = b s (> 0); any value is stable.
+        brake_torque: holding torque [Nm] of each wheel's fail-safe brake, applied by
+            :meth:`set_brake` (released at start).
 
     The normal load on each wheel is N_i = M g / 4: the tractions act at the CoM height, so there
     is no load transfer to model (see omniguide_sim/README.md).
     """
 
     def __init__(self, params_true: RobotParams, floor_mu: float = 0.8, physics_hz: float = 1000.0,
-                 gui: bool = False, slip_stiffness: float = DEFAULT_SLIP_STIFFNESS) -> None:
+                 gui: bool = False, slip_stiffness: float = DEFAULT_SLIP_STIFFNESS,
+                 brake_torque: float = DEFAULT_BRAKE_TORQUE) -> None:
         if not isinstance(params_true, RobotParams):
             raise PlantInputError(f"'params_true' must be a RobotParams, got {type(params_true).__name__}")
         self._params = params_true
         self._floor_mu = _finite_scalar("floor_mu", floor_mu, 0.0, inclusive=True)
         self._physics_hz = _finite_scalar("physics_hz", physics_hz, 0.0, inclusive=False)
         self._slip_stiffness = _finite_scalar("slip_stiffness", slip_stiffness, 0.0, inclusive=False)
+        self._brake = _finite_scalar("brake_torque", brake_torque, 0.0, inclusive=True)
+        self._brake_applied = False
         self._dt = 1.0 / self._physics_hz
         self._Q = wheel_matrix_body(params_true.arrangement_angle, params_true.base_radius)
         self._normal_loads = np.full(WHEEL_COUNT, params_true.mass * GRAVITY / WHEEL_COUNT)
@@ -265,6 +277,14 @@ class PyBulletPlant:
         for _ in range(int(round(duration * self._physics_hz))):
             self._advance(held)
 
+    def set_brake(self, applied: bool) -> None:
+        """Apply or release the fail-safe wheel brakes (the bridge's brake line)."""
+        self._brake_applied = bool(applied)
+
+    @property
+    def brake_applied(self) -> bool:
+        return self._brake_applied
+
     def set_floor_mu(self, mu: float) -> None:
         """Change the wheel-floor friction coefficient (a slippery patch, a slip burst)."""
         self._floor_mu = _finite_scalar("mu", mu, 0.0, inclusive=True)
@@ -295,7 +315,7 @@ class PyBulletPlant:
         contact_speed = self._Q @ twist            # (3.9): r omega_i when rolling without slip
         self._omega, self._traction = implicit_wheel_step(
             self._omega, contact_speed, voltages, self._params, self._dt, self._slip_stiffness,
-            self._floor_mu * self._normal_loads)
+            self._floor_mu * self._normal_loads, self._brake if self._brake_applied else 0.0)
         self._slip = self._params.wheel_radius * self._omega - contact_speed
         force_world = to_world @ (self._Q.T @ self._traction)                # (3.8), then (3.6)
         self._apply_force(self._chassis, -1, [force_world[0], force_world[1], 0.0], position,

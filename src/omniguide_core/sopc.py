@@ -504,6 +504,7 @@ class StatusBit(enum.IntFlag):
     RUNNING = 1 << 0             # ENABLE set and the watchdog not tripped
     WATCHDOG_TRIPPED = 1 << 1
     DAC_SATURATED = 1 << 2       # any DAC's last command was outside the span (live)
+    BRAKE = 1 << 3               # the fail-safe wheel brakes are applied (while the watchdog is tripped)
 
 
 class Fault(enum.IntFlag):
@@ -533,7 +534,7 @@ class Register:
 
 
 MAP_ID = 0x4F4D4E49          # 'OMNI'
-MAP_VERSION = 0x00010000     # 1.0.0 as major << 16 | minor << 8 | patch
+MAP_VERSION = 0x00010100     # 1.1.0 (1.1: STATUS.BRAKE) as major << 16 | minor << 8 | patch
 QEP_BITS = 18
 DAC_BITS = 12
 
@@ -546,8 +547,8 @@ def _default_registers() -> tuple[Register, ...]:
         Register("CONTROL", 0x08, 4, Access.RW, control_reset,
                  "bit0 enable, bit1 filter enable, bit2 watchdog enable, bit3 clear faults (write 1, reads 0)",
                  strobe_mask=int(ControlBit.CLEAR_FAULTS)),
-        Register("STATUS", 0x0C, 3, Access.RO, 0,
-                 "bit0 running, bit1 watchdog tripped, bit2 any DAC saturated"),
+        Register("STATUS", 0x0C, 4, Access.RO, 0,
+                 "bit0 running, bit1 watchdog tripped, bit2 any DAC saturated, bit3 brakes applied"),
     ]
     registers += [Register(f"QEP{i}", 0x10 + 4 * i, QEP_BITS, Access.RO, 0,
                            f"Wheel {i + 1} 18-bit up/down QEP counter (wraps)") for i in range(4)]
@@ -589,7 +590,8 @@ class RegisterMap:
 
     STATUS is computed, never stored: running = ENABLE and not watchdog-tripped. Every write to a
     DAC register feeds the watchdog; with WATCHDOG_ENABLE set, WATCHDOG_TIMEOUT_MS without one
-    trips it, latches FAULT_FLAGS.WATCHDOG and holds the DAC outputs at 0 V until CLEAR_FAULTS.
+    trips it, latches FAULT_FLAGS.WATCHDOG, holds the DAC outputs at 0 V and applies the wheel
+    brakes (STATUS.BRAKE) until CLEAR_FAULTS.
     """
 
     def __init__(self, registers: Sequence[Register] = DEFAULT_REGISTERS) -> None:
@@ -661,7 +663,7 @@ class RegisterMap:
         control = ControlBit(self._values[self.offset_of("CONTROL")])
         status = StatusBit(0)
         if Fault.WATCHDOG in faults:
-            status |= StatusBit.WATCHDOG_TRIPPED
+            status |= StatusBit.WATCHDOG_TRIPPED | StatusBit.BRAKE
         elif ControlBit.ENABLE in control:
             status |= StatusBit.RUNNING
         if any(self._dac_saturated):
@@ -716,6 +718,11 @@ class RegisterMap:
         if ControlBit.WATCHDOG_ENABLE in self.control and self._since_command_s > timeout_s:
             self.set_fault(Fault.WATCHDOG)
         return Fault.WATCHDOG in self.faults
+
+    @property
+    def brake_applied(self) -> bool:
+        """The brake line: applied while the watchdog is tripped, released by CLEAR_FAULTS."""
+        return bool(self._status() & StatusBit.BRAKE)
 
     def dac_output_codes(self) -> list[int]:
         """The codes the DACs actually drive: the registers while running, 0 V (midscale) otherwise."""

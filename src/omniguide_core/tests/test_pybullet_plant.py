@@ -292,3 +292,44 @@ def test_bad_commands_are_refused_and_closed_plant_says_so():
         world.step(np.zeros(4))
     with pytest.raises(ValueError, match="params_true"):
         PyBulletPlant({"mass": 78.0})
+
+
+@pytest.mark.parametrize("holding_torque", [0.25, 0.5, 1.0])
+def test_the_brake_stops_a_cruising_robot_as_its_torque_says_and_holds_it(holding_torque):
+    """Applied at 0.2 m/s, the brakes bring the robot below 1 cm/s well within 2 s; the time
+    scales as 1 / torque (a dry-friction stop), and the robot then stays put at 0 V."""
+    params = RobotParams()
+    with PyBulletPlant(params, brake_torque=holding_torque) as plant:
+        plant.reset([0.0, 0.0, math.pi / 4])
+        plant.step_for([6.0, -6.0, -6.0, 6.0], 4.0)
+        v0 = float(np.hypot(*plant.world_velocity[:2]))
+        plant.set_brake(True)
+        stopped_after = None
+        for k in range(1, 301):
+            plant.step_for(np.zeros(4), 0.01)
+            if stopped_after is None and np.hypot(*plant.world_velocity[:2]) < 0.01:
+                stopped_after = k * 0.01
+        held_at = plant.pose.copy()
+        plant.step_for(np.zeros(4), 1.0)
+        drift = float(np.hypot(*(plant.pose[:2] - held_at[:2])))
+    # Four brake forces T/r along the wheel axes at 45 deg to the motion decelerate M + wheels.
+    wheels_mass = 4 * params.wheel_inertia / params.wheel_radius ** 2
+    deceleration = 4 * holding_torque / params.wheel_radius * math.cos(math.pi / 4) / (params.mass + wheels_mass / 2)
+    expected = (v0 - 0.01) / deceleration
+    assert v0 > 0.12
+    assert stopped_after is not None and stopped_after < 2.0
+    assert stopped_after == pytest.approx(expected, rel=0.2)
+    assert drift < 1e-3
+
+
+def test_a_released_brake_changes_nothing():
+    with PyBulletPlant(RobotParams(), brake_torque=1.0) as braked_then_released, \
+            PyBulletPlant(RobotParams(), brake_torque=0.0) as unbraked:
+        for plant in (braked_then_released, unbraked):
+            plant.reset([0.0, 0.0, 0.3])
+        braked_then_released.set_brake(True)
+        braked_then_released.set_brake(False)
+        for plant in (braked_then_released, unbraked):
+            plant.step_for([3.0, -2.0, 1.0, 4.0], 1.0)
+        assert not braked_then_released.brake_applied
+        assert np.array_equal(braked_then_released.pose, unbraked.pose)

@@ -331,18 +331,19 @@ def test_control_status_faults_and_watchdog():
     assert regs.dac_output_codes() == [2048, 3000, 2048, 2048]
     assert not regs.tick(0.099)
     assert regs.tick(0.002)                                             # 101 ms since the DAC write
-    assert regs.read(status) == StatusBit.WATCHDOG_TRIPPED
+    assert regs.read(status) == StatusBit.WATCHDOG_TRIPPED | StatusBit.BRAKE
+    assert regs.brake_applied
     assert regs.read(faults) == Fault.WATCHDOG
     assert regs.dac_output_codes() == [2048] * 4                       # held at 0 V
     regs.set_dac_saturated(2, True)
     regs.set_fault(Fault.NAN_COMMAND)
-    assert regs.read(status) == StatusBit.WATCHDOG_TRIPPED | StatusBit.DAC_SATURATED
+    assert regs.read(status) == StatusBit.WATCHDOG_TRIPPED | StatusBit.BRAKE | StatusBit.DAC_SATURATED
     assert regs.read(faults) == Fault.WATCHDOG | Fault.DAC_SATURATION | Fault.NAN_COMMAND
     regs.write(control, int(ControlBit.ENABLE | ControlBit.WATCHDOG_ENABLE | ControlBit.CLEAR_FAULTS))
     assert regs.read(control) == ControlBit.ENABLE | ControlBit.WATCHDOG_ENABLE     # strobe reads 0
     assert regs.read(faults) == 0
     regs.set_dac_saturated(2, False)
-    assert regs.read(status) == StatusBit.RUNNING
+    assert regs.read(status) == StatusBit.RUNNING and not regs.brake_applied
     assert regs.dac_output_codes() == [2048, 3000, 2048, 2048]
     regs.write(control, int(ControlBit.ENABLE))                         # watchdog off: never trips
     assert not regs.tick(10.0)
