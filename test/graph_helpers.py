@@ -2,6 +2,7 @@
 
 * :func:`run_graph` - the orchestrator's run_graph_scenario under a hard wall-clock bound;
 * :func:`scenario_params_file` - the --params-file the orchestrator would write, with per-node edits;
+* :func:`config_params_file` - the --params-file of one node run by hand from config/, with edits;
 * :class:`Nodes` - start some of the installed node executables (the orchestrator's Graph) and stop them;
 * :func:`start_node_process` - start one node on its own (start-up refusals);
 * :class:`Probe` - an rclpy node of the test's own, in its own context on a given domain, that
@@ -115,9 +116,28 @@ def scenario_params_file(scenario: str, out: Path, overrides: list[str] = (), mo
     return path, params
 
 
-def write_params(path: Path, node: str, values: dict[str, Any]) -> Path:
-    """A --params-file with one node section (written as text so wrong types stay wrong)."""
-    path.write_text(yaml.safe_dump({node: {"ros__parameters": values}}, sort_keys=False))
+REMOVE = object()   # an edit of config_params_file: leave the key out
+
+
+def config_params_file(path: Path, node: str, edits: dict[str, Any] | None = None) -> Path:
+    """One --params-file with what ``ros2 run`` gets from config/ for ``node`` (robot.yaml's
+    ``/**`` section, then the node's own from each of its files), ``edits`` applied to whichever
+    section holds the key (new keys go to the node's); REMOVE drops a key."""
+    from omniguide_cli.paths import config_dir
+    from omniguide_core.node_params import NODE_CONFIG_FILES
+    sections: dict[str, dict[str, Any]] = {"/**": {}, node: {}}
+    for file in NODE_CONFIG_FILES[node]:
+        document = yaml.safe_load((config_dir() / file).read_text())
+        for name in sections:
+            sections[name].update(document.get(name, {}).get("ros__parameters", {}))
+    for key, value in (edits or {}).items():
+        section = sections["/**"] if key in sections["/**"] else sections[node]
+        if value is REMOVE:
+            section.pop(key)
+        else:
+            section[key] = value
+    path.write_text(yaml.safe_dump({name: {"ros__parameters": values} for name, values in sections.items()},
+                                   sort_keys=False))
     return path
 
 

@@ -200,36 +200,51 @@ def test_f_refusals_are_counted_and_saturation_flagged(rig):
 # Start-up refusals (f)
 # ------------------------------------------------------------------------------------------
 
+# case -> (node, edits of the config/ files ros2 run would give it (gh.REMOVE: leave the key out),
+#          what its one [FATAL] line must say)
 BAD_PARAMS = {
     "rate_hz_string": ("controller", {"rate_hz": "fast"}, ["'rate_hz'"]),
     "k_two_ints": ("controller", {"k": [1, 2]}, ["'k'"]),
     "k_two_floats": ("controller", {"k": [1.0, 2.0]}, ["'k'", "3"]),
     "unstable_k_rate": ("controller", {"rate_hz": 100.0, "k": [278.57, 148.5, 37.5]},
                         ["unstable", "'k'/'rate_hz'", "K*T < 1"]),
+    "controller_misspelled_key": ("controller", {"feedbak_timeout_s": 0.5},
+                                  ["unknown parameter 'feedbak_timeout_s'", "did you mean 'feedback_timeout_s'"]),
     "bridge_watchdog_zero": ("bridge", {"watchdog_timeout_ms": 0}, ["'watchdog_timeout_ms'", "> 0"]),
     "bridge_pose_two_values": ("bridge", {"initial_pose": [1.0, 2.0]}, ["'initial_pose'"]),
     "simulator_mode": ("simulator", {"mode": "fast"}, ["'mode'", "lockstep"]),
     "missing_params_file": ("controller", None, ["params file", "no_such_params.yaml"]),
+    # One missing key per node executable: its own file's, or robot.yaml's for a node that uses it.
+    "simulator_missing_key": ("simulator", {"physics_rate_hz": gh.REMOVE},
+                              ["'physics_rate_hz' missing", "config/simulator.yaml"]),
+    "bridge_missing_robot_key": ("bridge", {"encoder_ppr": gh.REMOVE}, ["'encoder_ppr' missing", "config/robot.yaml"]),
+    "controller_missing_key": ("controller", {"feedback_timeout_s": gh.REMOVE},
+                               ["'feedback_timeout_s' missing", "config/controller.yaml"]),
+    "zigbee_emulator_missing_key": ("zigbee_emulator", {"dropout_prob": gh.REMOVE},
+                                    ["'dropout_prob' missing", "config/localization.yaml"]),
+    "localizer_missing_key": ("localizer", {"calibrated_readers": gh.REMOVE},
+                              ["'calibrated_readers' missing", "config/zigbee_calibration.yaml"]),
+    "ekf_missing_key": ("ekf", {"gate_sigma": gh.REMOVE}, ["'gate_sigma' missing", "config/localization.yaml"]),
 }
 
 
 @pytest.fixture(scope="module")
 def refused_starts(ros_env, tmp_path_factory):
-    """Every bad start of BAD_PARAMS at once: case -> (exit code, output)."""
+    """Every bad start of BAD_PARAMS at once: case -> (exit code, output, wall seconds it had exited within)."""
     out = tmp_path_factory.mktemp("bad_params")
     procs = {}
-    for case, (node, values, _) in BAD_PARAMS.items():
-        path = out / ("no_such_params.yaml" if values is None else f"{case}.yaml")
-        if values is not None:
-            gh.write_params(path, node, values)
-        procs[case] = gh.start_node_process(node, path, ros_env)
+    for case, (node, edits, _) in BAD_PARAMS.items():
+        path = out / ("no_such_params.yaml" if edits is None else f"{case}.yaml")
+        if edits is not None:
+            gh.config_params_file(path, node, edits)
+        procs[case] = (gh.start_node_process(node, path, ros_env), time.monotonic())
     results = {}
     try:
-        for case, proc in procs.items():
+        for case, (proc, started) in procs.items():
             output, _ = proc.communicate(timeout=NODE_START_TIMEOUT_S)
-            results[case] = (proc.returncode, output)
+            results[case] = (proc.returncode, output, time.monotonic() - started)
     finally:
-        for proc in procs.values():
+        for proc, _ in procs.values():
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=5)
@@ -238,9 +253,9 @@ def refused_starts(ros_env, tmp_path_factory):
 
 @pytest.mark.parametrize("case", list(BAD_PARAMS))
 def test_f_bad_parameter_stops_the_node_at_start_with_exit_code_2(refused_starts, case):
-    code, output = refused_starts[case]
+    code, output, seconds = refused_starts[case]
     fatal = [line for line in output.splitlines() if line.startswith("[FATAL] configuration error")]
-    report(f"f {case}: exit {code}: {fatal[0] if fatal else output[-300:]}")
+    report(f"f {case}: exit {code} within {seconds:.1f} s: {fatal[0] if fatal else output[-300:]}")
     assert code == 2, output
     assert len(fatal) == 1, output
     for needle in BAD_PARAMS[case][2]:

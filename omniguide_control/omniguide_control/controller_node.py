@@ -37,10 +37,11 @@ from sensor_msgs.msg import JointState
 from omniguide_core.assembly import make_controller, make_goal_trajectory, make_trajectory
 from omniguide_core.control import PlatformState, Reference
 from omniguide_core.localization import compose_pose, trajectory_from_estimated_start
+from omniguide_core.node_params import CONTROLLER
 from omniguide_core.params import ControllerGains, RobotParams
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, make_joint_state, make_odometry,
                                    msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time, time_to_sec)
-from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
 from omniguide_ros.qos import RELIABLE
 
@@ -48,37 +49,13 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
 STATE_NAMES = ["error_x", "error_y", "error_theta", "beta_hat", "saturated", "lyapunov",
                "compute_us", "missed_periods", "rejected_feedback"]
-GAINS = ControllerGains()
-ROBOT = RobotParams()
-SCHEMA = {
-    **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},
-    "controller_type": "adaptive",
-    "feedback": "odom",
-    "rate_hz": GAINS.rate_hz,
-    "kp": list(GAINS.kp),
-    "k": list(GAINS.k),
-    "gamma": GAINS.gamma,
-    "beta_band": list(GAINS.beta_band),
-    "adaptation_deadzone": 0.003,
-    "beta_hat_initial_ratio": 1.0,
-    "saturation": True,
-    "scenario_file": "",
-    "goal_speed_mps": 0.2,
-    "goal_accel_mps2": 0.1,
-    "feedback_timeout_s": 0.5,
-    "path_points": 400,
-    "wait_for_initial_pose": False,   # true with fused feedback: see the module docstring
-    "initial_pose_match_m": 0.05,     # warn if the feedback is further than this from the initial pose
-}
+SCHEMA = CONTROLLER
 
 
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         p = declare_and_read(self, SCHEMA)
-        require_choice(p, "controller_type", ("adaptive", "backstepping", "kinematic"))
-        require_choice(p, "feedback", tuple(FEEDBACK_TOPICS))
-        require_positive(p, "rate_hz", "goal_speed_mps", "goal_accel_mps2", "feedback_timeout_s")
         self.p = p
         self.nominal = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="controller")
         self.gains = ControllerGains(kp=tuple(p["kp"]), k=tuple(p["k"]), gamma=p["gamma"], rate_hz=p["rate_hz"],

@@ -26,32 +26,19 @@ from sensor_msgs.msg import JointState
 
 from omniguide_core.dead_reckoning import DeadReckoner
 from omniguide_core.kinematics import world_velocity_from_wheel_speeds
+from omniguide_core.node_params import BRIDGE
 from omniguide_core.params import RobotParams
 from omniguide_core.sopc import (ControlBit, DacCodec, Fault, QepUnwrapper, RegisterMap, WheelVelocityEstimator,
                                  counts_to_wheel_angle, shaft_angle_to_counts)
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
                                    make_odometry, time_to_sec)
-from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
 from omniguide_ros.qos import RELIABLE
 
 from .register_server import RegisterServer
 
-ROBOT = RobotParams()
-SCHEMA = {
-    **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},
-    "control_rate_hz": 100.0,
-    "initial_pose": [0.0, 0.0, 0.0],
-    "dead_reckoning": "rk2",
-    "velocity_window": 2,
-    "watchdog_timeout_ms": 100,
-    "position_variance_per_metre": 1e-4,
-    "heading_variance_per_metre": 1e-4,
-    "heading_variance_per_radian": 1e-3,
-    "tcp_enabled": True,
-    "tcp_host": "127.0.0.1",
-    "tcp_port": 0,
-}
+SCHEMA = BRIDGE
 WATCHDOG_TICK_S = 0.01
 
 
@@ -59,10 +46,6 @@ class BridgeNode(Node):
     def __init__(self) -> None:
         super().__init__("bridge")
         p = declare_and_read(self, SCHEMA)
-        require_choice(p, "dead_reckoning", ("rk2", "rk4"))
-        require_positive(p, "control_rate_hz", "velocity_window", "watchdog_timeout_ms")
-        if len(p["initial_pose"]) != 3:
-            raise ValueError("parameter 'initial_pose' must have 3 values [x, y, theta]")
         self.p = p
         self.params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="bridge")
         self.period = 1.0 / p["control_rate_hz"]

@@ -12,7 +12,6 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import ChannelFloat32, PointCloud
 
 from omniguide_core.localization import calibrations_for, reader_rows, rssi_sigmas
-from omniguide_core.scenario import THESIS_READERS
 from omniguide_core.zigbee import LocalizationError, ReaderCalibration
 from omniguide_ros.convert import covariance_3x3_to_6x6, pose_to_msg
 from omniguide_ros.runtime import ConfigError
@@ -30,18 +29,6 @@ ID_CHANNEL = "reader_id"
 # A position fix says nothing about the heading: its yaw variance in the 6x6 covariance [rad^2].
 UNKNOWN_VARIANCE = 1e6
 
-THESIS_READERS_FLAT = [float(v) for reader in THESIS_READERS for v in reader]
-
-# Parameters of the reader layout, the same in the localizer and the EKF.
-LAYOUT_SCHEMA: dict[str, Any] = {
-    "readers": THESIS_READERS_FLAT,        # [x, y, z] per reader [m], flat; reader id = index
-    "calibrated_readers": [0.0],           # [x, y, z, A, n, residual_db] per reader, from the calibration file
-    "tag_height": 1.0,                     # the tag on the robot [m]
-    "reader_position_tolerance_m": 0.05,   # a reading's point must be this close to its reader
-    "rssi_sigma_db": 0.0,                  # per-reading RSSI std; 0 = each reader's calibration residual
-}
-
-
 class Layout:
     """Reader positions (m, 3), their calibrations and per-reading RSSI sigmas, from parameters."""
 
@@ -55,12 +42,8 @@ class Layout:
             self.calibrations: list[ReaderCalibration] = calibrations_for(self.readers, rows)
         except LocalizationError as exc:
             raise ConfigError(str(exc)) from exc
-        if p["reader_position_tolerance_m"] <= 0.0:
-            raise ConfigError("parameter 'reader_position_tolerance_m' must be > 0")
         self.tag_height = float(p["tag_height"])
         self.tolerance = float(p["reader_position_tolerance_m"])
-        if p["rssi_sigma_db"] < 0.0:
-            raise ConfigError(f"parameter 'rssi_sigma_db' must be >= 0, got {p['rssi_sigma_db']}")
         self.sigma_db = rssi_sigmas(self.calibrations, p["rssi_sigma_db"])
 
     def describe(self) -> str:

@@ -35,40 +35,18 @@ from std_srvs.srv import Trigger
 from omniguide_core.fusion import STATUS_OK, FusionError, PoseFilter, PoseFilterConfig
 from omniguide_core.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.localization import CorrectionSmoother, LaggedPoseFilter, body_twist_covariance
+from omniguide_core.node_params import EKF
 from omniguide_core.params import RobotParams
 from omniguide_core.zigbee import LocalizationError
 from omniguide_ros.convert import (RejectedMessage, covariance_6x6_to_3x3, finite_vector, make_odometry,
                                    msg_to_pose, sec_to_time, time_to_sec)
-from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
-from .common import (FIX_TOPIC, INITIAL_POSE_TOPIC, LATCHED, LAYOUT_SCHEMA, OK, RELIABLE, RSSI_TOPIC, WARN,
+from .common import (FIX_TOPIC, INITIAL_POSE_TOPIC, LATCHED, OK, RELIABLE, RSSI_TOPIC, WARN,
                      Layout, add_counts, make_diagnostics, parse_rssi_cloud)
 
-ROBOT = RobotParams()
-FILTER = PoseFilterConfig()
-SCHEMA = {
-    "enabled": True,
-    **{name: getattr(ROBOT, name) for name in RobotParams.__dataclass_fields__},
-    **LAYOUT_SCHEMA,
-    "mode": "tight",                      # loose (/zigbee/pose fixes) | tight (/zigbee/rssi readings)
-    "gate_sigma": FILTER.gate_sigma,
-    "zigbee_timeout_s": FILTER.zigbee_timeout,
-    "wheel_noise_floor": FILTER.wheel_noise_floor,    # a [rad/s] of the wheel-speed error a + b |omega|
-    "wheel_noise_slope": FILTER.wheel_noise_slope,    # b [-]
-    "process_noise_floor": list(FILTER.process_noise_floor),
-    "max_position_std": FILTER.max_position_std,
-    "max_heading_std": FILTER.max_heading_std,
-    "initial_pose_guess": [0.0, 0.0, 0.0],           # the prior before initialization (NOT the true start)
-    "initial_std_guess": [10.0, 10.0, math.pi],      # its std [m, m, rad]
-    "require_initial_pose": True,                    # false: fuse from the guess on (tests, a known start)
-    "initial_position_std_min_m": 0.0,               # floors on an initial pose's std
-    "initial_heading_std_min_rad": 0.0,
-    "fix_delay_s": 1.0,                              # fuse a fix this long after its stamp (its window)
-    "rssi_delay_s": 0.1,                             # fuse a reading this long after its stamp
-    "history_s": 3.0,                                # periods kept to fuse measurements at their stamps
-    "output_smoothing_s": 1.0,                       # corrections reach /odometry/filtered over this (0 = at once)
-}
+SCHEMA = EKF
 NODE_NAME = "omniguide_localization: ekf"
 STATUS_UNINITIALIZED = "not initialized (dead reckoning from the guess)"
 
@@ -84,11 +62,6 @@ class EkfNode(Node):
         if not p["enabled"]:
             self.get_logger().info("ekf disabled (enabled: false)")
             return
-        require_choice(p, "mode", ("loose", "tight"))
-        require_positive(p, "zigbee_timeout_s", "gate_sigma", "history_s")
-        for name in ("initial_pose_guess", "initial_std_guess", "process_noise_floor"):
-            if len(p[name]) != 3:
-                raise ConfigError(f"parameter '{name}' must have 3 values")
         self.params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="ekf")
         self.layout = Layout(p) if p["mode"] == "tight" else None
         try:

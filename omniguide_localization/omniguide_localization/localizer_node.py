@@ -34,34 +34,17 @@ from std_srvs.srv import Trigger
 
 from omniguide_core.localization import (FixWindow, GoalEvent, InitDone, InitFailed, InitSequencer,
                                          TooFewReadersError)
+from omniguide_core.node_params import LOCALIZER
 from omniguide_core.zigbee import LocalizationError, PoseInitializer
 from omniguide_ros.convert import RejectedMessage, odometry_to_state, pose_to_msg, sec_to_time, time_to_sec
-from omniguide_ros.params import declare_and_read, require_positive
+from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
-from .common import (ERROR, FIX_TOPIC, INITIAL_POSE_TOPIC, LATCHED, LAYOUT_SCHEMA, OK, RELIABLE, RSSI_TOPIC, WARN,
+from .common import (ERROR, FIX_TOPIC, INITIAL_POSE_TOPIC, LATCHED, OK, RELIABLE, RSSI_TOPIC, WARN,
                      Layout, add_counts, make_diagnostics, make_fix_message, make_pose_with_covariance,
                      parse_rssi_cloud)
 
-SCHEMA = {
-    "enabled": True,
-    **LAYOUT_SCHEMA,
-    "window_size": 5,               # readings per reader averaged into one fix (2.9)
-    "window_max_span_s": 2.0,       # a window closes after this long even if a reader stayed silent
-    "auto_initialize": True,        # run 2.3.3.5 at start
-    "init_samples": 25,             # n of Step 1, per reader, at each end of the move
-    "init_move_distance_m": 1.5,    # Delta d of Step 5
-    "init_move_direction_rad": 0.0,  # body-frame direction of the move (0 = forward)
-    "init_goal_lead_s": 0.3,        # the move starts this long (sim time) after the start fix
-    "init_settle_s": 1.0,           # wait after the move's nominal end before the end window
-    "init_collect_timeout_s": 8.0,  # a window with a silent reader closes after this long
-    "init_refine": True,            # refine the thesis's result with every reading and the odometry
-    "init_publish_lead_s": 2.0,     # /localization/initial_pose is stamped this long after the last reading
-    "init_max_attempts": 3,         # after a failed attempt, start over at most this many times in all
-    "goal_speed_mps": 0.2,          # the controller's goal_speed_mps / goal_accel_mps2: the move's duration
-    "goal_accel_mps2": 0.1,
-    "odom_topic": "/odom",
-}
+SCHEMA = LOCALIZER
 NODE_NAME = "omniguide_localization: localizer"
 
 
@@ -77,8 +60,6 @@ class LocalizerNode(Node):
         if not p["enabled"]:
             self.get_logger().info("localizer disabled (enabled: false)")
             return
-        require_positive(p, "window_size", "window_max_span_s", "init_samples", "init_move_distance_m",
-                         "init_collect_timeout_s", "goal_speed_mps", "goal_accel_mps2", "init_max_attempts")
         self.layout = Layout(p)
         try:
             self.window = FixWindow(self.layout.readers, self.layout.calibrations, self.layout.tag_height,

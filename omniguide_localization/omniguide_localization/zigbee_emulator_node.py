@@ -26,32 +26,15 @@ from sensor_msgs.msg import PointCloud
 
 from omniguide_core.localization import (ReadingSchedule, SITE_ROW, outages_from_flat, reader_rows,
                                          site_parameters_for)
-from omniguide_core.zigbee import SENSITIVITY_DBM, LocalizationError, RssiEmulator
+from omniguide_core.node_params import ZIGBEE_EMULATOR
+from omniguide_core.zigbee import LocalizationError, RssiEmulator
 from omniguide_ros.convert import RejectedMessage, odometry_to_state, sec_to_time
-from omniguide_ros.params import declare_and_read, require_positive
+from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
-from .common import OK, RELIABLE, RSSI_TOPIC, THESIS_READERS_FLAT, WARN, make_diagnostics, make_rssi_cloud
+from .common import OK, RELIABLE, RSSI_TOPIC, WARN, make_diagnostics, make_rssi_cloud
 
-SCHEMA = {
-    "enabled": True,                 # false: the node idles (the orchestrator's graph without localization)
-    "readers": THESIS_READERS_FLAT,  # [x, y, z] per reader [m], flat; reader id = index
-    # [x, y, z, true A, true n] per installed reader (config/localization.yaml lists the site)
-    "site_readers": [0.47, 5.44, 0.75, -48.0, 2.2, 4.00, 6.80, 0.74, -50.0, 2.5, 4.73, 3.13, 0.74, -52.0, 2.8],
-    "default_true_A": -50.0,         # true A [dBm] of a reader not in site_readers
-    "default_true_n": 2.5,           # true n of a reader not in site_readers
-    "tag_height": 1.0,               # [m]
-    "shadowing_db": 4.0,             # log-normal shadowing std of one reading [dB]
-    "sensitivity_dbm": SENSITIVITY_DBM,
-    "dropout_prob": 0.05,            # a reading lost
-    "outlier_prob": 0.02,            # a multipath excursion of +-outlier_db
-    "outlier_db": 20.0,
-    "rate_hz": 5.0,                  # readings per second per reader
-    "reader_rates_hz": [0.0],        # per-reader rates; [0.0] = every reader at rate_hz
-    "stagger": True,                 # spread the readers' phases over one period
-    "outages": [0.0],                # [reader (-1 = all), t_start, t_end, ...] in sim time; [0.0] = none
-    "seed": 0,
-}
+SCHEMA = ZIGBEE_EMULATOR
 
 
 class ZigbeeEmulatorNode(Node):
@@ -63,7 +46,6 @@ class ZigbeeEmulatorNode(Node):
         if not p["enabled"]:
             self.get_logger().info("zigbee_emulator disabled (enabled: false)")
             return
-        require_positive(p, "rate_hz")
         try:
             self.readers = reader_rows(p["readers"], 3, "readers")
             m = len(self.readers)
@@ -80,8 +62,6 @@ class ZigbeeEmulatorNode(Node):
                                          rng=np.random.default_rng(p["seed"]))
         except LocalizationError as exc:
             raise ConfigError(str(exc)) from exc
-        if p["seed"] < 0:
-            raise ConfigError(f"parameter 'seed' must be >= 0, got {p['seed']}")
         self.last_stamp: float | None = None
         self.pub = self.create_publisher(PointCloud, RSSI_TOPIC, RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)

@@ -7,6 +7,7 @@ are stopped with SIGINT (they must exit 0) at the end of the module.
 """
 from __future__ import annotations
 
+import copy
 import os
 import signal
 import subprocess
@@ -30,6 +31,7 @@ NODE_MODULES = {
 
 
 from omniguide_cli.dds import claim_domain_id as _claim_domain  # noqa: E402  (the one lock-file claim)
+from omniguide_core.node_params import NODES  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -89,8 +91,10 @@ def launch(ros_domain, tmp_path_factory):
     env["PYTHONUNBUFFERED"] = "1"
 
     def start(kind: str, name: str, params: dict, remaps=()) -> NodeProcess:
+        """``params`` over the schema's defaults: a node wants every key of its schema."""
         params_file = directory / f"{name}.yaml"
-        params_file.write_text(yaml.safe_dump({name: {"ros__parameters": params}}))
+        complete = {**copy.deepcopy(dict(NODES[kind].defaults)), **params}
+        params_file.write_text(yaml.safe_dump({name: {"ros__parameters": complete}}))
         log = directory / f"{name}.log"
         code = f"import sys; from {NODE_MODULES[kind]} import main; main()"
         argv = [sys.executable, "-c", code, "--ros-args", "--params-file", str(params_file), "-r", f"__node:={name}"]

@@ -23,43 +23,24 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from omniguide_core.node_params import SIMULATOR
 from omniguide_core.params import RobotParams
 from omniguide_core.pybullet_plant import PyBulletPlant
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
                                    make_odometry, sec_to_time, time_to_sec)
-from omniguide_ros.params import declare_and_read, require_choice, require_positive
+from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
 from omniguide_ros.qos import RELIABLE
 
 FINAL_ACK_TIMEOUT_S = 1.0
 MAX_CATCH_UP_PERIODS = 5
-ROBOT_DEFAULTS = RobotParams()
-SCHEMA = {
-    **{name: getattr(ROBOT_DEFAULTS, name) for name in RobotParams.__dataclass_fields__},
-    "initial_pose": [0.0, 0.0, 0.0],
-    "floor_mu": 0.8,
-    "physics_rate_hz": 1000.0,
-    "control_rate_hz": 100.0,
-    "mode": "lockstep",
-    "real_time_factor": 1.0,
-    "duration_s": 0.0,
-    "lockstep_resend_s": 1.0,
-    "lockstep_timeout_s": 2.0,
-    "autostart": True,        # False: wait for a std_srvs/Trigger call on ~/start (the orchestrator's start gate)
-    "start_delay_s": 0.5,
-    "gui": False,
-    "slip_bursts": [0.0],     # flat [t_start, t_end, mu, ...] triples; [0.0] = none
-}
+SCHEMA = SIMULATOR
 
 
 class SimulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("simulator")
         p = declare_and_read(self, SCHEMA)
-        require_choice(p, "mode", ("lockstep", "realtime"))
-        require_positive(p, "physics_rate_hz", "control_rate_hz", "real_time_factor", "lockstep_timeout_s")
-        if len(p["initial_pose"]) != 3:
-            raise ValueError("parameter 'initial_pose' must have 3 values [x, y, theta]")
         params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="simulator")
         self.p = p
         self.physics_steps_per_period = max(1, int(round(p["physics_rate_hz"] / p["control_rate_hz"])))

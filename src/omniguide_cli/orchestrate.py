@@ -26,7 +26,8 @@ from typing import Any
 
 import yaml
 
-from omniguide_core.params import RobotParams, load_ros_params
+from omniguide_core.node_params import validate_node_parameters
+from omniguide_core.params import ParameterError, RobotParams, load_ros_params
 from omniguide_core.scenario import Scenario, load_scenario, scenario_to_dict
 
 from .dds import claim_domain_id
@@ -170,7 +171,20 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
     node_params["bridge"]["voltage_limit"] = float(ctrl.voltage_limit) if ctrl.saturation else 1e6
     for name, params in node_params.items():
         params["use_sim_time"] = name != "simulator"   # the simulator is the clock
+    check_run_params(node_params)
     return node_params
+
+
+def check_run_params(node_params: dict[str, dict[str, Any]]) -> None:
+    """Refuse, naming node and key, what a node of the run would refuse at start: every node
+    wants every key of its schema (omniguide_core.node_params), and nothing unknown."""
+    for name, params in node_params.items():
+        if not params.get("enabled", True):
+            continue   # not started
+        try:
+            validate_node_parameters(name, params)
+        except ParameterError as exc:
+            raise ParameterError(f"run parameters of node '{name}': {exc}") from exc
 
 
 def write_params_file(path: Path, node_params: dict[str, dict[str, Any]]) -> None:

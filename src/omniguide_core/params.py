@@ -82,6 +82,13 @@ def _check_known_keys(section: str, given: Mapping[str, Any], known: set[str]) -
 # Robot parameters (Table 3.1 + encoder/DAC hardware of 2.2.2 and Chapter 4)
 # --------------------------------------------------------------------------------------------
 
+# The ranges of RobotParams, also checked on a node's parameter files (omniguide_core.node_params).
+ROBOT_POSITIVE = ("wheel_radius", "base_radius", "wheel_inertia", "body_inertia", "mass", "motor_gain",
+                  "coulomb_smoothing", "voltage_limit")
+ROBOT_NON_NEGATIVE = ("viscous_friction", "coulomb_friction")
+ROBOT_POSITIVE_INT = ("encoder_ppr", "quadrature", "gear_ratio", "qep_bits", "dac_bits")
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Physical parameters of the four-wheel omni platform (Table 3.1), SI units.
@@ -109,13 +116,12 @@ class RobotParams:
     dac_bits: int = 12                    # AD7541 (4.2)
 
     def __post_init__(self) -> None:
-        for name in ("wheel_radius", "base_radius", "wheel_inertia", "body_inertia", "mass",
-                     "motor_gain", "coulomb_smoothing", "voltage_limit"):
+        for name in ROBOT_POSITIVE:
             _positive(name, getattr(self, name))
-        for name in ("viscous_friction", "coulomb_friction"):
+        for name in ROBOT_NON_NEGATIVE:
             _non_negative(name, getattr(self, name))
         _finite_number("arrangement_angle", self.arrangement_angle)
-        for name in ("encoder_ppr", "quadrature", "gear_ratio", "qep_bits", "dac_bits"):
+        for name in ROBOT_POSITIVE_INT:
             _positive_int(name, getattr(self, name))
 
     @property

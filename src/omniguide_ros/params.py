@@ -1,45 +1,34 @@
-"""Declare parameters up front (one schema per node) and read them back validated."""
+"""Declare a node's parameters up front, from its schema, after checking what its files gave."""
 from __future__ import annotations
 
-import math
-from typing import Any, Mapping
+from typing import Any
 
 from rclpy.node import Node
+
+from omniguide_core.node_params import KNOWN_TO_EVERY_NODE, Schema
+from omniguide_core.params import ParameterError
 
 from .runtime import ConfigError
 
 
-def declare_and_read(node: Node, schema: Mapping[str, Any]) -> dict[str, Any]:
-    """Declare every parameter of ``schema`` (name -> default) and return their values.
+def declare_and_read(node: Node, schema: Schema) -> dict[str, Any]:
+    """Check the parameters ``node`` was started with against ``schema``, declare them, return them.
 
-    The default fixes the type: a value of another type in a params file is refused by rclpy
-    at declaration, which we turn into a ConfigError naming the parameter. Floats must be finite.
+    Every key of the schema must be given, nothing else (but the robot's keys, which reach every
+    node, and rclpy's own), of its type: ConfigError names the key otherwise. Declaring with a
+    default alone could not tell a forgotten key from one set to the default.
     """
-    values: dict[str, Any] = {}
-    for name, default in schema.items():
+    # The values rcl parsed from --params-file and -p for this node. rclpy (Jazzy) offers no
+    # public accessor; the attribute is what Node.declare_parameter itself reads them from.
+    given = {name: parameter.value for name, parameter in node._parameter_overrides.items()}
+    try:
+        values = schema.validate(given, KNOWN_TO_EVERY_NODE)
+    except ParameterError as exc:
+        raise ConfigError(str(exc)) from exc
+    for name, value in values.items():
         try:
-            param = node.declare_parameter(name, default)
-        except Exception as exc:  # rclpy raises InvalidParameterTypeException and friends
+            # The checked value, not the override: an int given for a float is declared a float.
+            node.declare_parameter(name, value, ignore_override=True)
+        except Exception as exc:  # rclpy's InvalidParameterTypeException and friends
             raise ConfigError(f"parameter '{name}': {exc}") from exc
-        value = param.value
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigError(f"parameter '{name}' must be finite, got {value}")
-        if isinstance(value, (list, tuple)):
-            value = list(value)
-            if any(isinstance(v, float) and not math.isfinite(v) for v in value):
-                raise ConfigError(f"parameter '{name}' must be finite, got {value}")
-        values[name] = value
     return values
-
-
-def require_positive(values: Mapping[str, Any], *names: str) -> None:
-    for name in names:
-        if not values[name] > 0:
-            raise ConfigError(f"parameter '{name}' must be > 0, got {values[name]}")
-
-
-def require_choice(values: Mapping[str, Any], name: str, choices: tuple[str, ...]) -> None:
-    if values[name] not in choices:
-        raise ConfigError(f"parameter '{name}' must be one of {', '.join(choices)}, got '{values[name]}'")

@@ -214,6 +214,23 @@ def test_required_keys(missing):
     assert info.value.key == missing
 
 
+@pytest.mark.parametrize("section", ["", "plant.", "controller.", "zigbee.", "trajectory."])
+@pytest.mark.parametrize("name", SHIPPED)
+def test_an_unknown_key_is_refused_in_every_section_of_every_shipped_scenario(name, section):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(name, [f"{section}bogus_key=1"])
+    assert info.value.key == f"{section}bogus_key"
+    assert "unknown key" in str(info.value) and f"'{section}bogus_key'" in str(info.value)
+
+
+def test_an_unknown_key_of_a_tour_stop_is_refused():
+    document = yaml.safe_load((scenarios_dir() / "museum_tour.yaml").read_text())
+    document["trajectory"]["stops"][2]["dwell"] = 5.0
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(document)
+    assert info.value.key == "trajectory.stops[2].dwell"
+
+
 def test_a_section_must_be_a_mapping():
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(minimal(plant=[1, 2]))
