@@ -21,6 +21,7 @@ controller:
     goal_speed_mps: 0.2
     goal_accel_mps2: 0.1
     feedback_timeout_s: 0.5     # no feedback this long (wall) -> command 0 V
+    time_jump_back_s: 1.0       # feedback stamped this much before the last: time restarted (sim or bag), start over
     path_points: 400            # poses of the trajectory on /controller/path
     wait_for_initial_pose: false   # true with fused feedback: hold until /localization/initial_pose
     initial_pose_match_m: 0.05  # warn when the feedback is further than this from the initial pose

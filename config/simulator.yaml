@@ -8,6 +8,7 @@ simulator:
     mode: lockstep              # lockstep | realtime
     real_time_factor: 1.0       # realtime mode only
     floor_mu: 0.8               # wheel-floor friction coefficient
+    brake_torque_nm: 0.5        # holding torque of each wheel's fail-safe brake [Nm], applied on a bridge watchdog trip
     initial_pose: [0.0, 0.0, 0.0]   # [m, m, rad]
     duration_s: 0.0             # 0 = run until stopped
     lockstep_resend_s: 1.0      # re-publish period k if unanswered (wall seconds): only a first message lost to discovery needs it

@@ -169,11 +169,13 @@ class Nodes:
             assert node.process.poll() is None, f"{name} died ({node.process.returncode}):\n{node.tail(30)}"
 
 
-def start_node_process(node: str, params_file: Path, env: dict[str, str]) -> subprocess.Popen:
-    """The installed executable of ``node`` with ``params_file``, its output (text) on stdout."""
+def start_node_process(node: str, params_file: Path, env: dict[str, str],
+                       ros_args: list[str] = ()) -> subprocess.Popen:
+    """The installed executable of ``node`` with ``params_file`` (then ``ros_args``: remaps, ...),
+    its output (text) on stdout."""
     package, executable = orchestrate.NODE_EXECUTABLES[node]
     exe = orchestrate.find_executable(package, executable)
-    return subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params_file)], env=env,
+    return subprocess.Popen([str(exe), "--ros-args", "--params-file", str(params_file), *ros_args], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -167,6 +167,7 @@ KNOWN_TO_EVERY_NODE = frozenset(ROBOT.defaults)
 SIMULATOR = ROBOT | schema("simulator.yaml", {
     "initial_pose": [0.0, 0.0, 0.0],
     "floor_mu": 0.8,
+    "brake_torque_nm": 0.5,   # each wheel's fail-safe brake, applied by the bridge on a watchdog trip
     "physics_rate_hz": 1000.0,
     "control_rate_hz": 100.0,
     "mode": "lockstep",
@@ -179,7 +180,7 @@ SIMULATOR = ROBOT | schema("simulator.yaml", {
     "gui": False,
     "slip_bursts": [0.0],     # flat [t_start, t_end, mu, ...] triples; [0.0] = none
 }, positive=("physics_rate_hz", "control_rate_hz", "real_time_factor", "lockstep_resend_s", "lockstep_timeout_s"),
-   non_negative=("floor_mu", "duration_s", "start_delay_s"),
+   non_negative=("floor_mu", "brake_torque_nm", "duration_s", "start_delay_s"),
    choices={"mode": ("lockstep", "realtime")}, lengths={"initial_pose": 3})
 
 BRIDGE = ROBOT | schema("bridge.yaml", {
@@ -194,7 +195,9 @@ BRIDGE = ROBOT | schema("bridge.yaml", {
     "tcp_enabled": True,
     "tcp_host": "127.0.0.1",
     "tcp_port": 0,
-}, positive=("control_rate_hz", "velocity_window", "watchdog_timeout_ms"),
+    "sim_timeout_s": 2.0,
+    "time_jump_back_s": 1.0,
+}, positive=("control_rate_hz", "velocity_window", "watchdog_timeout_ms", "sim_timeout_s", "time_jump_back_s"),
    non_negative=("position_variance_per_metre", "heading_variance_per_metre", "heading_variance_per_radian",
                  "tcp_port"),
    choices={"dead_reckoning": ("rk2", "rk4")}, lengths={"initial_pose": 3})
@@ -217,11 +220,12 @@ CONTROLLER = ROBOT | schema("controller.yaml", {
     "goal_speed_mps": 0.2,
     "goal_accel_mps2": 0.1,
     "feedback_timeout_s": 0.5,
+    "time_jump_back_s": 1.0,
     "path_points": 400,
     "wait_for_initial_pose": False,   # true with fused feedback (the controller node's docstring)
     "initial_pose_match_m": 0.05,     # warn if the feedback is further than this from the initial pose
 }, positive=("rate_hz", "kp", "k", "beta_band", "beta_hat_initial_ratio", "goal_speed_mps", "goal_accel_mps2",
-             "feedback_timeout_s", "path_points"),
+             "feedback_timeout_s", "time_jump_back_s", "path_points"),
    non_negative=("gamma", "adaptation_deadzone", "initial_pose_match_m"),
    choices={"controller_type": CONTROLLER_TYPES, "feedback": FEEDBACKS},
    lengths={"kp": 3, "k": 3, "beta_band": 2})
