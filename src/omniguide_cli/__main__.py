@@ -31,7 +31,8 @@ def _cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
     from .orchestrate import graph_available, run_graph_scenario
     from .report import print_summary
     if graph_available():
-        metrics, files = run_graph_scenario(scenario, out, overrides=args.set or [])
+        metrics, files = run_graph_scenario(scenario, out, overrides=args.set or [],
+                                            restart_policy=args.restart_policy)
     else:
         from omniguide_core.runner import run_model_scenario
         metrics, files = run_model_scenario(scenario, out, overrides=args.set or [])
@@ -43,7 +44,7 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
     from .orchestrate import run_graph_scenario
     from .report import print_summary
     metrics, files = run_graph_scenario(args.scenario, Path(args.out), overrides=args.set or [],
-                                        record_bag=not args.no_bag)
+                                        record_bag=not args.no_bag, restart_policy=args.restart_policy)
     print_summary(metrics, files, Path(args.out))
     return 0
 
@@ -62,6 +63,13 @@ def _cmd_scenario_list(args: argparse.Namespace, extra: list[str]) -> int:
     return 0
 
 
+def _add_restart_policy(parser: argparse.ArgumentParser) -> None:
+    from .orchestrate import MAX_RESTARTS
+    parser.add_argument("--restart-policy", choices=("stop", "restart"), default="stop",
+                        help="when a node dies: stop the graph (default), or start the node again "
+                             f"(not after a configuration error, at most {MAX_RESTARTS} times)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="omniguide", description=__doc__)
     verbs = parser.add_subparsers(dest="verb", required=True)
@@ -73,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="museum_tour")
     p.add_argument("--out", default=str(paths.repo_root() / "runs" / "demo"))
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
+    _add_restart_policy(p)
     p.set_defaults(func=_cmd_demo)
 
     model = verbs.add_parser("model", help="the ROS-free core model").add_subparsers(dest="model_verb", required=True)
@@ -90,9 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
     p.add_argument("--no-bag", action="store_true", help="do not record DIR/bag")
+    _add_restart_policy(p)
     p.set_defaults(func=_cmd_scenario_run)
     p = scenario.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenario_list)
+    from . import experiment_figures
+    experiment_figures.add_parser(scenario)
 
     p = verbs.add_parser("report", help="metrics.json and pictures recomputed from a run's bag")
     p.add_argument("bag")

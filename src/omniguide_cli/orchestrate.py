@@ -42,7 +42,17 @@ NODE_EXECUTABLES = {
     "localizer": ("omniguide_localization", "localizer"),
     "ekf": ("omniguide_localization", "ekf"),
 }
-STOP_GRACE_S = 5.0
+STOP_GRACE_S = 5.0            # SIGINT -> SIGTERM
+ESCALATION_GRACE_S = 2.0      # SIGTERM -> SIGKILL, and SIGKILL -> given up
+STOP_POLL_S = 0.02
+# A node that keeps dying is a fault to report, not one to hide behind restarts.
+MAX_RESTARTS = 3
+EXIT_CONFIG_ERROR = 2         # omniguide_ros.runtime: a node refusing its parameters fails again
+# -p overrides for a node started again mid-run (restart policy "restart"). A restart joins a run
+# under way, so what a node does once at the start of a run must not happen again: the
+# localizer's start-up pose initialization (2.3.3.5) commands a move on /goal_pose, which in the
+# middle of the route would pull the robot off it.
+RESTART_OVERRIDES: dict[str, dict[str, Any]] = {"localizer": {"auto_initialize": False}}
 LOCKSTEP_WATCHDOG_TIMEOUT_MS = 500
 STARTUP_TIMEOUT_S = 60.0
 
@@ -211,13 +221,24 @@ class Graph:
         self.nodes = {name: NodeProcess(name, pkg, exe, out_dir / "logs" / f"{name}.log")
                       for name, (pkg, exe) in (nodes or NODE_EXECUTABLES).items()}
         self.events: list[str] = []
+        self.stop_s: dict[str, float] = {}   # node -> seconds from its SIGINT to its exit
+        self._interrupted_at: dict[str, float] = {}
 
-    def start_node(self, node: NodeProcess) -> None:
+    def node_command(self, node: NodeProcess, restart: bool = False) -> list[str]:
         exe = find_executable(node.package, node.executable)
+        command = [str(exe), "--ros-args", "--params-file", str(self.params_file), "-r", f"__node:={node.name}"]
+        if restart:
+            for key, value in RESTART_OVERRIDES.get(node.name, {}).items():
+                command += ["-p", f"{key}:={json.dumps(value)}"]   # JSON scalars are YAML ones
+        return command
+
+    def start_node(self, node: NodeProcess, restart: bool = False) -> None:
+        command = self.node_command(node, restart)
         log = open(node.log_path, "ab")
-        node.process = subprocess.Popen(
-            [str(exe), "--ros-args", "--params-file", str(self.params_file), "-r", f"__node:={node.name}"],
-            stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        # A session of its own: a Ctrl-C in the terminal reaches only the orchestrator, which
+        # stops the nodes in order (clock first) and finalizes the bag.
+        node.process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                        start_new_session=True)
         log.close()
 
     def start(self) -> None:
@@ -240,29 +261,61 @@ class Graph:
                 continue
             message = self.report_death(node)
             print(f"[omniguide] {message}", file=sys.stderr, flush=True)
-            if self.restart_policy == "restart" and node.process.returncode != 2:
+            if self.restart_policy == "restart" and self.restartable(node):
                 node.restarts += 1
-                self.events.append(f"{time.strftime('%H:%M:%S')} restarting {node.name} (#{node.restarts})")
-                self.start_node(node)
+                overrides = " ".join(f"-p {k}:={json.dumps(v)}" for k, v in RESTART_OVERRIDES.get(node.name, {}).items())
+                self.events.append(f"{time.strftime('%H:%M:%S')} restarting {node.name} (#{node.restarts})"
+                                   + (f" with {overrides}" if overrides else ""))
+                self.start_node(node, restart=True)
             else:
                 raise GraphError(message)
 
+    @staticmethod
+    def restartable(node: NodeProcess) -> bool:
+        # A configuration error fails the same way on every start.
+        return node.process.returncode != EXIT_CONFIG_ERROR and node.restarts < MAX_RESTARTS
+
+    def running(self) -> list[NodeProcess]:
+        return [n for n in self.nodes.values() if n.process and n.process.poll() is None]
+
+    def interrupt(self, names: list[str]) -> None:
+        """SIGINT the named nodes (those running) without waiting; ``stop`` waits for them too."""
+        for node in self.running():
+            if node.name in names and node.name not in self._interrupted_at:
+                node.process.send_signal(signal.SIGINT)
+                self._interrupted_at[node.name] = time.monotonic()
+                self.stop_s.pop(node.name, None)
+
     def stop(self) -> dict[str, int | None]:
-        """SIGINT every node, wait up to STOP_GRACE_S, then SIGTERM and SIGKILL what is left."""
-        running = [n for n in self.nodes.values() if n.process and n.process.poll() is None]
-        for node in running:
-            node.process.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + STOP_GRACE_S
+        """SIGINT every node (but those interrupted already), wait up to STOP_GRACE_S, then SIGTERM
+        and SIGKILL what is left; each exit is timed from its SIGINT in ``stop_s``. Returns every
+        node's exit code."""
+        self.interrupt([n.name for n in self.running()])
+        pending = [self.nodes[name] for name in self._interrupted_at]
+        pending = self._wait_for_exits(pending, STOP_GRACE_S)
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            for node in running:
-                remaining = max(0.0, deadline - time.monotonic())
-                try:
-                    node.process.wait(timeout=remaining)
-                except subprocess.TimeoutExpired:
-                    self.events.append(f"{node.name} did not stop in time: {sig.name}")
-                    node.process.send_signal(sig)
-            deadline = time.monotonic() + 2.0
+            for node in pending:
+                self.events.append(f"{node.name} did not stop in time: {sig.name}")
+                node.process.send_signal(sig)
+            pending = self._wait_for_exits(pending, ESCALATION_GRACE_S)
+        self._interrupted_at.clear()
         return {n.name: (n.process.returncode if n.process else None) for n in self.nodes.values()}
+
+    def note_exits(self) -> None:
+        """Time the exit of each interrupted node that has left since the last look."""
+        for name, since in self._interrupted_at.items():
+            if name not in self.stop_s and self.nodes[name].process.poll() is not None:
+                self.stop_s[name] = round(time.monotonic() - since, 3)
+
+    def _wait_for_exits(self, pending: list[NodeProcess], timeout_s: float) -> list[NodeProcess]:
+        """Poll until each of ``pending`` has exited or ``timeout_s`` has passed; those still running."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.note_exits()
+            pending = [n for n in pending if n.process.poll() is None]
+            if not pending or time.monotonic() > deadline:
+                return pending
+            time.sleep(STOP_POLL_S)
 
 
 def _start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected_nodes: list[str]):
@@ -277,6 +330,18 @@ def _start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected
 def _raise_keyboard_interrupt(signum, frame) -> None:
     """SIGTERM stops a run the way Ctrl-C does: the graph is stopped and the bag finalized."""
     raise KeyboardInterrupt
+
+
+def _stopping_already(signum, frame) -> None:
+    # A second Ctrl-C must not cut the shutdown short: the nodes run in sessions of their own, so
+    # only this process stops them, and only it can finalize the bag. The shutdown is bounded
+    # (STOP_GRACE_S, then SIGTERM and SIGKILL).
+    print(f"[omniguide] {signal.Signals(signum).name}: stopping the graph already", file=sys.stderr, flush=True)
+
+
+def _hold_signals() -> dict[int, Any]:
+    """Let SIGINT and SIGTERM no longer interrupt this process; the previous handlers."""
+    return {sig: signal.signal(sig, _stopping_already) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
@@ -306,7 +371,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=wanted)
     supervisor = _start_gate_and_recorder(env, bag_dir, list(graph.nodes))
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-    interrupted = False
+    interrupted = None
     began = time.monotonic()
     wall_run_s = 0.0
     try:
@@ -326,17 +391,29 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         if sim.process.returncode != 0:
             raise GraphError(graph.report_death(sim))
     except KeyboardInterrupt:
-        interrupted = True
+        interrupted = time.monotonic()
         print("[omniguide] interrupted: stopping the graph", file=sys.stderr, flush=True)
     finally:
-        supervisor.settle(0.3)
+        held = _hold_signals()
+        shutdown_began = interrupted or time.monotonic()
+        # The clock first: the loop ends at a period boundary (an interrupted run's bag ends at the
+        # signal, not STOP_GRACE_S of simulated time later), and the other nodes answer its last
+        # period (the settle) before they are stopped.
+        graph.interrupt(["simulator"])
+        supervisor.settle(0.3, tick=graph.note_exits)
         exit_codes = graph.stop()
+        shutdown_s = time.monotonic() - shutdown_began
         supervisor.close()
+        signal.signal(signal.SIGINT, held[signal.SIGINT])
         signal.signal(signal.SIGTERM, previous_sigterm)
         if domain_lock is not None:
             domain_lock.close()
-        (out / "exit_codes.json").write_text(json.dumps({"exit_codes": exit_codes, "events": graph.events}, indent=2))
-    if interrupted:
+        # stop_s: each node's SIGINT to its exit; shutdown_s: the signal (or the run's end) to the
+        # last node's exit, the settle for the recorder included.
+        (out / "exit_codes.json").write_text(json.dumps(
+            {"exit_codes": exit_codes, "events": graph.events, "stop_s": graph.stop_s,
+             "shutdown_s": round(shutdown_s, 3)}, indent=2))
+    if interrupted is not None:
         raise KeyboardInterrupt
     run_info = {"wall_s": wall_run_s or (time.monotonic() - began), "mode": mode,
                 "exit_codes": exit_codes, "bag": str(bag_dir) if bag_dir else None}

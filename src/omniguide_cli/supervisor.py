@@ -76,17 +76,20 @@ class Supervisor:
                 raise TimeoutError("the simulator did not answer /simulator/start")
             time.sleep(0.01)
 
-    def settle(self, quiet_s: float, max_s: float = 5.0) -> None:
+    def settle(self, quiet_s: float, max_s: float = 5.0, tick: Callable[[], None] = lambda: None) -> None:
         """Let the last messages of the run reach the recorder: wait until nothing new has arrived
-        for ``quiet_s`` (a loaded machine can take longer than any fixed pause), at most ``max_s``."""
+        for ``quiet_s`` (a loaded machine can take longer than any fixed pause), at most ``max_s``.
+        ``tick`` runs at every look (the orchestrator times node exits meanwhile)."""
         if self.recorder is None:
             time.sleep(quiet_s)
+            tick()
             return
         deadline = time.monotonic() + max_s
         last = self._loop_counts()
         quiet_since = time.monotonic()
         while time.monotonic() < deadline:
             time.sleep(0.05)
+            tick()
             now = self._loop_counts()
             if now != last:
                 last, quiet_since = now, time.monotonic()

@@ -1,31 +1,82 @@
 """Node start-up and clean shutdown, the same for every executable.
 
-A node that is sent SIGINT or SIGTERM exits 0 without a traceback: rclpy's signal handlers
-shut the context down and ``spin`` raises ExternalShutdownException, which ends the loop.
-A configuration error (a missing, mistyped or out-of-range parameter) stops the node at start
-with one line naming the parameter and exit code 2.
+A node that is sent SIGINT or SIGTERM exits 0 without a traceback, and what it published before
+reaches its readers: the signal ends the spin between two callbacks, the node waits (at most
+FINAL_ACK_TIMEOUT_S) until its reliable readers have acknowledged every sample, then leaves.
+rclpy's own handlers would shut the context down at once, and a sample written just before the
+participant goes is then lost for some readers at random (seen: a bag missing the simulator's
+last period, which the bridge had received). A configuration error (a missing, mistyped or
+out-of-range parameter) stops the node at start with one line naming the parameter and exit code 2.
 """
 from __future__ import annotations
 
+import signal
 import sys
+import time
 from typing import Callable
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 EXIT_CONFIG_ERROR = 2
 RCLError = _rclpy.RCLError
+# How late a signal ends the spin: Python runs its handler only when the wait returns.
+SIGNAL_POLL_S = 0.1
+# Fast DDS readers acknowledge on the writer's heartbeat (every 3 s by default), so this often
+# runs out; it still keeps the participant alive while the readers take in what was sent, and a
+# stalled reader cannot hold the exit long (the orchestrator's grace is 5 s).
+FINAL_ACK_TIMEOUT_S = 0.5
 
 
 class ConfigError(ValueError):
     """A node parameter is missing, of the wrong type, or out of range."""
 
 
-def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+class StopRequest:
+    """Set by SIGINT or SIGTERM; the spin loop ends at its next turn."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, self._request)
+
+    def _request(self, signum, frame) -> None:
+        self.signum = signum
+
+
+def deliver_published(node: Node, timeout_s: float = FINAL_ACK_TIMEOUT_S) -> None:
+    """Wait until every reliable reader has acknowledged what ``node`` published, ``timeout_s`` in all."""
+    deadline = time.monotonic() + timeout_s
+    for publisher in list(node.publishers):
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return
+        try:
+            publisher.wait_for_all_acked(Duration(seconds=remaining))
+        except Exception:  # a publisher whose context or handle is gone has nothing left to deliver
+            pass
+
+
+def spin_until_stopped(node: Node, stop: StopRequest) -> None:
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.init(args=sys.argv if args is None else args)
+        while stop.signum is None and rclpy.ok():
+            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    if stop.signum is not None and rclpy.ok():
+        deliver_published(node)
+
+
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+    stop = StopRequest()
+    try:
+        rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     except RCLError as exc:  # --ros-args rcl cannot parse, e.g. a missing or malformed --params-file
         print(f"[FATAL] configuration error: {exc}", file=sys.stderr, flush=True)
         return EXIT_CONFIG_ERROR
@@ -37,12 +88,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         except ValueError as exc:  # ConfigError, ParameterError, ScenarioError ...
             print(f"[FATAL] configuration error: {exc}", file=sys.stderr, flush=True)
             return EXIT_CONFIG_ERROR
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
+        spin_until_stopped(node, stop)
     finally:
         if node is not None:
             close = getattr(node, "close", None)
