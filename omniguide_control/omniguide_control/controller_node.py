@@ -39,8 +39,9 @@ from omniguide_core.control import PlatformState, Reference
 from omniguide_core.localization import compose_pose, trajectory_from_estimated_start
 from omniguide_core.node_params import CONTROLLER
 from omniguide_core.params import ControllerGains, RobotParams
-from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, make_joint_state, make_odometry,
-                                   msg_to_pose, odometry_to_state, pose_to_msg, sec_to_time, time_to_sec)
+from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, WHEEL_NAMES, RejectedMessage, check_stamp, checked_map_pose,
+                                   checked_pose, clock_now_s, make_joint_state, make_odometry, odometry_to_state,
+                                   pose_to_msg, sec_to_time, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
 from omniguide_ros.qos import RELIABLE
@@ -107,9 +108,15 @@ class ControllerNode(Node):
         return Reference(sample.pose, sample.velocity, sample.acceleration)
 
     def on_goal(self, msg: PoseStamped) -> None:
-        goal = msg_to_pose(msg.pose)
-        if not np.all(np.isfinite(goal)):
-            self.get_logger().warn("rejected /goal_pose with non-finite values")
+        # The stamp of a goal in the map does not matter (RViz stamps wall time); one in base_link
+        # starts at the first period at or after it, so a sender can schedule it.
+        try:
+            goal = checked_pose(msg.pose, "/goal_pose")
+            if msg.header.frame_id not in ("map", "", "base_link"):   # no tf here: other frames cannot be used
+                raise RejectedMessage(f"/goal_pose in frame '{msg.header.frame_id}', not 'map' or 'base_link'")
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_goals")
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
         if msg.header.frame_id == "base_link":
             self.pending_relative_goal = (time_to_sec(msg.header.stamp), goal)
@@ -141,11 +148,19 @@ class ControllerNode(Node):
         self.publish_path()
 
     def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        pose = msg_to_pose(msg.pose.pose)
-        if not np.all(np.isfinite(pose)) or msg.header.frame_id not in ("map", ""):
-            self.get_logger().warn("rejected /localization/initial_pose: non-finite or not in map")
+        try:   # what the EKF refuses too: the two must start from the same initial poses
+            pose, _ = checked_map_pose(msg, "/localization/initial_pose")
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_initial_poses")
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
-        self.pending_initial_pose = (time_to_sec(msg.header.stamp), pose)
+        try:   # it starts the scenario at its stamp: one far ahead would hold the robot until then
+            stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self), MAX_SCHEDULE_LEAD_S)
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_initial_pose_stamps")
+            self.get_logger().warn(f"rejected: /localization/initial_pose {exc}", throttle_duration_sec=1.0)
+            return
+        self.pending_initial_pose = (stamp, pose)
         if self.waiting_for_initial_pose and self.p["scenario_file"]:
             # Planning a waypoint route takes seconds: start now, the message comes ahead of its stamp.
             self.trajectory_builder = TrajectoryBuilder(self.p["scenario_file"], pose)
@@ -197,12 +212,20 @@ class ControllerNode(Node):
             self.counters["rejected_feedback"] += 1
             self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)
             return
+        try:   # a period far ahead would make every later one look late: no command for them
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_feedback_stamps")
+            self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)
+            return
         self.last_feedback_wall = time.monotonic()
         self.timed_out = False
         if self.last_stamp is not None and stamp <= self.last_stamp + 0.5 * self.period:
             if stamp == self.last_stamp and self.last_command is not None:
                 self.counters["duplicates"] += 1
                 self.pub_cmd.publish(self.last_command)  # a resend of this period: same answer
+            elif stamp < self.last_stamp:
+                tally(self.counters, "late_feedback")
             return
         if self.t0 is None:
             self.t0 = stamp

@@ -30,8 +30,8 @@ from omniguide_core.node_params import BRIDGE
 from omniguide_core.params import RobotParams
 from omniguide_core.sopc import (ControlBit, DacCodec, Fault, QepUnwrapper, RegisterMap, WheelVelocityEstimator,
                                  counts_to_wheel_angle, shaft_angle_to_counts)
-from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
-                                   make_odometry, time_to_sec)
+from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, bounded_vector, check_stamp, clock_now_s,
+                                   finite_vector, make_joint_state, make_odometry, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
 from omniguide_ros.qos import RELIABLE
@@ -91,15 +91,23 @@ class BridgeNode(Node):
     # -- encoder side -------------------------------------------------------------------------
     def on_wheel_states(self, msg: JointState) -> None:
         try:
-            angles = finite_vector(msg.position, 4, "/sim/wheel_states position")
+            # Beyond MAX_ABS_STATE a shaft angle is no encoder's: its count would not even fit the latch.
+            angles = bounded_vector(msg.position, 4, "/sim/wheel_states position")
         except RejectedMessage as exc:
             self.counters["rejected_wheel_states"] += 1
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
-        stamp = time_to_sec(msg.header.stamp)
+        try:   # a period far ahead would make every later one look late: the latch only moves forward
+            stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self))
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_wheel_stamps")
+            self.get_logger().warn(f"rejected: /sim/wheel_states {exc}", throttle_duration_sec=1.0)
+            return
         if self.last_wheel_stamp is not None and stamp <= self.last_wheel_stamp:
             if stamp == self.last_wheel_stamp:
                 self.republish_for_resend()
+            else:
+                tally(self.counters, "late_wheel_states")
             return  # late or reordered: the QEP latch only moves forward
         counts = np.asarray(shaft_angle_to_counts(angles, self.params), dtype=np.int64)
         with self.lock:
@@ -141,6 +149,12 @@ class BridgeNode(Node):
                 self.registers.set_fault(Fault.NAN_COMMAND)
             self.counters["rejected_commands"] += 1
             self.get_logger().warn(f"rejected command: {exc}", throttle_duration_sec=1.0)
+            return
+        try:   # a command answers a latched period: one far ahead would disarm the watchdog
+            check_stamp(time_to_sec(msg.header.stamp), max(clock_now_s(self), self.last_wheel_stamp or 0.0))
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_command_stamps")
+            self.get_logger().warn(f"rejected command: /wheel_cmd {exc}", throttle_duration_sec=1.0)
             return
         codes, saturated = self.dac.voltage_to_code(volts)
         with self.lock:

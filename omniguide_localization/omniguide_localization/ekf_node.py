@@ -38,8 +38,9 @@ from omniguide_core.localization import CorrectionSmoother, LaggedPoseFilter, bo
 from omniguide_core.node_params import EKF
 from omniguide_core.params import RobotParams
 from omniguide_core.zigbee import LocalizationError
-from omniguide_ros.convert import (RejectedMessage, covariance_6x6_to_3x3, finite_vector, make_odometry,
-                                   msg_to_pose, sec_to_time, time_to_sec)
+from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, RejectedMessage, bounded_vector, check_stamp,
+                                   checked_covariance, checked_map_pose, clock_now_s, make_odometry, sec_to_time,
+                                   time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
@@ -104,12 +105,18 @@ class EkfNode(Node):
     # -- prediction and output ----------------------------------------------------------------
     def on_wheel_states(self, msg: JointState) -> None:
         try:
-            omega = finite_vector(msg.velocity, 4, "/wheel_states velocity")
+            omega = bounded_vector(msg.velocity, 4, "/wheel_states velocity")
         except RejectedMessage as exc:
             add_counts(self.rejected, {"wheel_states": 1})
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
         stamp = time_to_sec(msg.header.stamp)
+        try:   # a period far ahead would make every later one late: the estimate would stop there
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"wheel_states_stamp": 1})
+            self.get_logger().warn(f"rejected /wheel_states: {exc}", throttle_duration_sec=1.0)
+            return
         if self.last_stamp is not None and stamp <= self.last_stamp:
             if stamp == self.last_stamp and self.last_output is not None:
                 self.counters["resends"] += 1
@@ -148,13 +155,20 @@ class EkfNode(Node):
     # -- measurements -------------------------------------------------------------------------
     def on_fix(self, msg: PoseWithCovarianceStamped) -> None:
         stamp = time_to_sec(msg.header.stamp)
-        xy = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
-        covariance = covariance_6x6_to_3x3(msg.pose.covariance)[:2, :2]
-        if not (np.all(np.isfinite(xy)) and np.all(np.isfinite(covariance)) and msg.header.frame_id == "map"
-                and np.allclose(covariance, covariance.T) and np.min(np.linalg.eigvalsh(covariance)) > 0.0):
+        try:
+            xy = bounded_vector([msg.pose.pose.position.x, msg.pose.pose.position.y], 2, "/zigbee/pose position")
+            covariance = checked_covariance(msg.pose.covariance, "/zigbee/pose covariance")[:2, :2]
+            if msg.header.frame_id != "map" or np.min(np.linalg.eigvalsh(covariance)) <= 0.0:
+                raise RejectedMessage("/zigbee/pose not in map or its covariance not positive definite")
+        except RejectedMessage as exc:
             add_counts(self.rejected, {"fix_invalid": 1})
-            self.get_logger().warn("rejected /zigbee/pose: non-finite, not in map or covariance not positive definite",
-                                   throttle_duration_sec=1.0)
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        try:   # a fix far ahead would wait for its period, never fused
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"fix_stamp": 1})
+            self.get_logger().warn(f"rejected /zigbee/pose: {exc}", throttle_duration_sec=1.0)
             return
         if not self.initialized:
             self.counters["measurements_before_init"] += 1
@@ -163,6 +177,12 @@ class EkfNode(Node):
 
     def on_rssi(self, msg: PointCloud) -> None:
         stamp = time_to_sec(msg.header.stamp)
+        try:   # a reading far ahead would wait for its period, never fused
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"rssi_stamp": 1})
+            self.get_logger().warn(f"rejected /zigbee/rssi: {exc}", throttle_duration_sec=1.0)
+            return
         readings, rejected = parse_rssi_cloud(msg, self.layout)
         if rejected:
             add_counts(self.rejected, rejected, "rssi_")
@@ -178,26 +198,27 @@ class EkfNode(Node):
 
     # -- resets -------------------------------------------------------------------------------
     def initial_pose_from(self, msg: PoseWithCovarianceStamped, source: str):
-        pose = msg_to_pose(msg.pose.pose)
-        covariance = covariance_6x6_to_3x3(msg.pose.covariance)
-        ok = np.all(np.isfinite(pose)) and np.all(np.isfinite(covariance)) and np.allclose(covariance, covariance.T) \
-            and msg.header.frame_id in ("map", "")
-        if ok:
-            floors = np.array([self.p["initial_position_std_min_m"]] * 2 + [self.p["initial_heading_std_min_rad"]])
-            for i in range(3):
-                covariance[i, i] = max(covariance[i, i], floors[i] ** 2)
-            ok = np.min(np.linalg.eigvalsh(covariance)) >= 0.0
-        if not ok:
+        try:
+            pose, covariance = checked_map_pose(msg, source)
+        except RejectedMessage as exc:
             add_counts(self.rejected, {f"{source}_invalid": 1})
-            self.get_logger().warn(f"rejected {source}: non-finite, not in map or covariance not a covariance")
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return None
+        floors = np.array([self.p["initial_position_std_min_m"]] * 2 + [self.p["initial_heading_std_min_rad"]])
+        for i in range(3):
+            covariance[i, i] = max(covariance[i, i], floors[i] ** 2)
         return pose, covariance
 
     def on_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         initial = self.initial_pose_from(msg, "initial_pose")
         if initial is None:
             return
-        stamp = time_to_sec(msg.header.stamp)
+        try:   # the reset happens at its stamp: one far ahead would discard every measurement until then
+            stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self), MAX_SCHEDULE_LEAD_S)
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"initial_pose_stamp": 1})
+            self.get_logger().warn(f"rejected /localization/initial_pose: {exc}", throttle_duration_sec=1.0)
+            return
         self.schedule_reset(stamp, *initial, f"/localization/initial_pose stamped {stamp:.2f} s")
 
     def on_rviz_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:

@@ -36,7 +36,8 @@ from omniguide_core.localization import (FixWindow, GoalEvent, InitDone, InitFai
                                          TooFewReadersError)
 from omniguide_core.node_params import LOCALIZER
 from omniguide_core.zigbee import LocalizationError, PoseInitializer
-from omniguide_ros.convert import RejectedMessage, odometry_to_state, pose_to_msg, sec_to_time, time_to_sec
+from omniguide_ros.convert import (RejectedMessage, check_stamp, clock_now_s, odometry_to_state, pose_to_msg,
+                                   sec_to_time, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
@@ -99,6 +100,12 @@ class LocalizerNode(Node):
     # -- input ------------------------------------------------------------------------------
     def on_rssi(self, msg: PointCloud) -> None:
         stamp = time_to_sec(msg.header.stamp)
+        try:   # a stamp far ahead would put every later reading out of order: no fix, no initialization
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"stamp": 1})
+            self.get_logger().warn(f"rejected /zigbee/rssi: {exc}", throttle_duration_sec=1.0)
+            return
         if self.last_stamp is not None and stamp < self.last_stamp:
             add_counts(self.rejected, {"out_of_order": 1})
             return
@@ -120,8 +127,18 @@ class LocalizerNode(Node):
             return
         try:
             stamp, pose, _ = odometry_to_state(msg)
-        except RejectedMessage:
-            add_counts(self.rejected, {"odometry_non_finite": 1})
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"odometry_invalid": 1})
+            self.get_logger().warn(f"rejected /odom: {exc}", throttle_duration_sec=1.0)
+            return
+        try:   # a stamp far ahead would end the wait for the odometry at once, on motion never seen
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"odometry_stamp": 1})
+            self.get_logger().warn(f"rejected /odom: {exc}", throttle_duration_sec=1.0)
+            return
+        if self.sequencer.odometry and stamp < self.sequencer.odometry[-1][0]:
+            add_counts(self.rejected, {"odometry_out_of_order": 1})
             return
         self.handle_events(self.sequencer.add_odometry(stamp, pose), stamp)
 

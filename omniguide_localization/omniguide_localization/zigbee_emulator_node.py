@@ -28,7 +28,7 @@ from omniguide_core.localization import (ReadingSchedule, SITE_ROW, outages_from
                                          site_parameters_for)
 from omniguide_core.node_params import ZIGBEE_EMULATOR
 from omniguide_core.zigbee import LocalizationError, RssiEmulator
-from omniguide_ros.convert import RejectedMessage, odometry_to_state, sec_to_time
+from omniguide_ros.convert import RejectedMessage, check_stamp, clock_now_s, odometry_to_state, sec_to_time, tally
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
@@ -79,9 +79,18 @@ class ZigbeeEmulatorNode(Node):
             self.counters["rejected_truth"] += 1
             self.get_logger().warn(f"rejected ground truth: {exc}", throttle_duration_sec=1.0)
             return
+        try:   # a period far ahead would make every later one look like a resend: no more readings
+            check_stamp(stamp, clock_now_s(self))
+        except RejectedMessage as exc:
+            tally(self.counters, "rejected_truth_stamps")
+            self.get_logger().warn(f"rejected ground truth: {exc}", throttle_duration_sec=1.0)
+            return
         if self.last_stamp is not None and stamp <= self.last_stamp:
-            self.counters["resends"] += 1
-            return    # a resent period: its readings were already drawn
+            if stamp == self.last_stamp:
+                self.counters["resends"] += 1
+            else:
+                tally(self.counters, "late_truth")
+            return    # a resent or late period: its readings were already drawn
         self.last_stamp = stamp
         self.counters["stamps"] += 1
         due = self.schedule.due(stamp)

@@ -26,8 +26,8 @@ from std_srvs.srv import Trigger
 from omniguide_core.node_params import SIMULATOR
 from omniguide_core.params import RobotParams
 from omniguide_core.pybullet_plant import PyBulletPlant
-from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, finite_vector, make_joint_state,
-                                   make_odometry, sec_to_time, time_to_sec)
+from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, check_stamp, finite_vector,
+                                   make_joint_state, make_odometry, sec_to_time, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
 from omniguide_ros.qos import RELIABLE
@@ -138,10 +138,23 @@ class SimulatorNode(Node):
             self.counters["rejected_voltages"] += 1
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
-        self.voltage = np.clip(voltage, -self.plant.params.voltage_limit, self.plant.params.voltage_limit)
-        if self.p["mode"] != "lockstep" or self.finished or self.awaiting_since is None:
+        lockstep = self.p["mode"] == "lockstep"
+        stamp = time_to_sec(msg.header.stamp)
+        if lockstep:
+            try:   # a voltage answers the period it is stamped with: a later one was never published
+                check_stamp(stamp, self.sim_time, 0.25 * self.period)
+            except RejectedMessage as exc:
+                tally(self.counters, "rejected_voltage_stamps")
+                self.get_logger().warn(f"rejected: /sim/motor_voltage {exc}", throttle_duration_sec=1.0)
+                return
+        limit = self.plant.params.voltage_limit
+        if np.any(np.abs(voltage) > limit):
+            tally(self.counters, "clamped_voltages")   # the amplifier's rails
+        self.voltage = np.clip(voltage, -limit, limit)
+        if not lockstep or self.finished or self.awaiting_since is None:
             return
-        if abs(time_to_sec(msg.header.stamp) - self.sim_time) > 0.25 * self.period:
+        if abs(stamp - self.sim_time) > 0.25 * self.period:
+            tally(self.counters, "stale_voltages")
             return  # an answer to an earlier period (a resend's duplicate): already applied
         self.advance(self.voltage)
 

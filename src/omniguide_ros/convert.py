@@ -5,15 +5,36 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, Quaternion
+from geometry_msgs.msg import Pose, PoseWithCovarianceStamped, Quaternion
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
 WHEEL_NAMES = ["wheel_1", "wheel_2", "wheel_3", "wheel_4"]
 
 
+# Beyond this magnitude no number of a state this graph exchanges is physical (positions [m], speeds
+# [m/s, rad/s], wheel angles [rad], variances; the 1e6 variances that say "unknown" stay below it),
+# and the squares the controller and the filters form still fit a float: larger is corrupt input.
+MAX_ABS_STATE = 1e9
+# How far ahead of a node's clock (sim time from /clock, or wall time) an incoming stamp may be.
+# A message can overtake the /clock of its own period (different topics are not ordered), by a
+# period or two; one second is far beyond that, and a stamp further ahead would make every later
+# message look late (the nodes only move forward in time).
+MAX_STAMP_LEAD_S = 1.0
+# How far ahead an event executed at its stamp (an initial pose) may be scheduled: the localizer
+# stamps its initial pose init_publish_lead_s (2 s) ahead. Further is a stamp nobody meant.
+MAX_SCHEDULE_LEAD_S = 60.0
+# |q| of a unit quaternion, as sent in float64 or float32, is within this of 1.
+QUATERNION_NORM_TOLERANCE = 0.01
+
+
 class RejectedMessage(ValueError):
     """An incoming message failed validation; the node counts it and carries on."""
+
+
+def tally(counters: dict[str, int], key: str) -> None:
+    """One more ``key`` in a node's counters (a counter shows on /diagnostics once it happened)."""
+    counters[key] = counters.get(key, 0) + 1
 
 
 def time_to_sec(stamp: Time) -> float:
@@ -82,15 +103,71 @@ def make_odometry(stamp: Time, frame_id: str, child_frame_id: str, pose: np.ndar
     return msg
 
 
+def clock_now_s(node) -> float:
+    """The node's clock in seconds: sim time (/clock) with use_sim_time, else wall time."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
+def check_stamp(stamp_s: float, now_s: float, max_lead_s: float = MAX_STAMP_LEAD_S) -> float:
+    """``stamp_s``, unless it is negative (no time of a graph whose clock starts at 0) or more than
+    ``max_lead_s`` ahead of ``now_s`` (the receiving node's clock): RejectedMessage then."""
+    if stamp_s < 0.0:
+        raise RejectedMessage(f"negative stamp {stamp_s:.9g} s")
+    if stamp_s > now_s + max_lead_s:
+        raise RejectedMessage(f"stamp {stamp_s:.9g} s is {stamp_s - now_s:.6g} s ahead of the clock "
+                              f"(at most {max_lead_s:g} s)")
+    return stamp_s
+
+
+def bounded_vector(values, length: int, what: str, limit: float = MAX_ABS_STATE) -> np.ndarray:
+    """finite_vector, and no value beyond +-limit, else RejectedMessage."""
+    array = finite_vector(values, length, what)
+    if np.any(np.abs(array) > limit):
+        raise RejectedMessage(f"{what}: value beyond +-{limit:g} in {array.tolist()}")
+    return array
+
+
+def checked_pose(msg: Pose, what: str) -> np.ndarray:
+    """(x, y, theta) of a Pose whose position is finite and within MAX_ABS_STATE and whose
+    orientation is a unit quaternion, else RejectedMessage."""
+    position = [msg.position.x, msg.position.y, msg.position.z]
+    bounded_vector(position, 3, f"{what} position")
+    q = msg.orientation
+    norm = math.hypot(q.x, q.y, q.z, q.w)
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOLERANCE:   # also False for a NaN
+        raise RejectedMessage(f"{what} orientation: not a unit quaternion (|q| = {norm:.6g})")
+    return msg_to_pose(msg)
+
+
+def checked_covariance(values, what: str) -> np.ndarray:
+    """The (x, y, yaw) block of a row-major 6x6 covariance that is finite, within MAX_ABS_STATE and
+    symmetric, else RejectedMessage."""
+    full = bounded_vector(values, 36, what).reshape(6, 6)
+    if not np.allclose(full, full.T):
+        raise RejectedMessage(f"{what}: not symmetric")
+    return covariance_6x6_to_3x3(full)
+
+
+def checked_map_pose(msg: PoseWithCovarianceStamped, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """(pose (3,), (x, y, yaw) covariance (3, 3)) of a pose with covariance in the map (frame 'map',
+    or unset): checked_pose, checked_covariance and positive semi-definite, else RejectedMessage."""
+    if msg.header.frame_id not in ("map", ""):
+        raise RejectedMessage(f"{what} in frame '{msg.header.frame_id}', not 'map'")
+    pose = checked_pose(msg.pose.pose, what)
+    covariance = checked_covariance(msg.pose.covariance, f"{what} covariance")
+    if np.min(np.linalg.eigvalsh(covariance)) < 0.0:
+        raise RejectedMessage(f"{what} covariance: not positive semi-definite")
+    return pose, covariance
+
+
 def odometry_to_state(msg: Odometry) -> tuple[float, np.ndarray, np.ndarray]:
-    """(stamp seconds, pose (3,), world velocity (3,)) from nav_msgs/Odometry, validated finite."""
-    pose = msg_to_pose(msg.pose.pose)
-    yaw = pose[2]
-    c, s = math.cos(yaw), math.sin(yaw)
-    u, v, w = msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z
+    """(stamp seconds, pose (3,), world velocity (3,)) from nav_msgs/Odometry; RejectedMessage
+    unless the pose passes checked_pose and the planar twist is finite and within MAX_ABS_STATE."""
+    pose = checked_pose(msg.pose.pose, "odometry pose")
+    u, v, w = bounded_vector([msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z],
+                             3, "odometry twist")
+    c, s = math.cos(pose[2]), math.sin(pose[2])
     velocity = np.array([c * u - s * v, s * u + c * v, w])
-    if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(velocity))):
-        raise RejectedMessage("odometry with non-finite pose or twist")
     return time_to_sec(msg.header.stamp), pose, velocity
 
 
