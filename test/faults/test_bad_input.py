@@ -68,7 +68,7 @@ ANSWER_TIMEOUT_S = 10.0
 COUNTERS_TIMEOUT_S = 6.0          # /diagnostics comes at 1 Hz
 SCENARIO = "experiment_line"
 FUSED = ["controller.feedback=fused"]   # the localization nodes get their parameters only in a fused run
-GOOD_VOLTS = [1.0, -1.0, 1.0, -1.0]
+GOOD_VOLTS = [2.0, 2.0, 2.0, 2.0]       # every wheel the same way: the robot turns
 POSE = (3.0, 5.0, 0.3)            # among the thesis's readers [m, m, rad]
 STATUS = {"simulator": "omniguide_sim", "bridge": "omniguide_fpga_bridge", "controller": "omniguide_control",
           "zigbee_emulator": "omniguide_localization: zigbee_emulator",
@@ -325,8 +325,8 @@ SIM_SCRIPT = [
     [(GOOD_VOLTS, ahead), (GOOD_VOLTS, at_period)],
     [(GOOD_VOLTS, negative), (GOOD_VOLTS, at_period)],
     [(GOOD_VOLTS, first_period), (GOOD_VOLTS, at_period)],
-    [([1e12, -1e12, 1e12, -1e12], at_period)],
-    [([1e308, -1e308, 1e308, -1e308], at_period)],
+    [([1e12] * 4, at_period)],
+    [([1e308] * 4, at_period)],
     [(GOOD_VOLTS, at_period)], [(GOOD_VOLTS, at_period)], [(GOOD_VOLTS, at_period)],
 ]
 
@@ -383,8 +383,11 @@ def simulator_run(ros_env, tmp_path_factory) -> Run:
 BRIDGE_PERIOD_S = 0.01
 
 
+WHEEL_RATE = 1.0   # rad/s on every wheel: the robot turns on the spot
+
+
 def wheel_angles(k: int) -> list[float]:
-    return [0.01 * k * s for s in (1.0, -1.0, 1.0, -1.0)]
+    return [WHEEL_RATE * BRIDGE_PERIOD_S * k] * 4
 
 
 @pytest.fixture(scope="module")
@@ -797,7 +800,7 @@ def test_simulator_steps_once_per_period_on_the_good_or_clipped_voltage(simulato
     speed = max(math.hypot(m.twist.twist.linear.x, m.twist.twist.linear.y) for m in truth)
     turn_rate = max(abs(m.twist.twist.angular.z) for m in truth)
     report(f"simulator: peak ground speed {speed:.4f} m/s, turn rate {turn_rate:.4f} rad/s over {len(truth)} periods")
-    assert speed < 1.0 and turn_rate < 5.0    # two periods at the +-24 V rails, not at 1e308 V
+    assert 0.0 < turn_rate < 5.0 and speed < 0.1   # the voltages were applied, at the 24 V rails, not at 1e308 V
 
 
 def test_bridge_outputs_one_period_per_good_wheel_state_and_commands_only_latched_periods(bridge_run):
@@ -807,9 +810,14 @@ def test_bridge_outputs_one_period_per_good_wheel_state_and_commands_only_latche
         assert stamps == pytest.approx(good, abs=1e-9), topic
     commanded = sorted(gh.stamp_s(m) for m in bridge_run.outputs["/sim/motor_voltage"])
     assert commanded == pytest.approx(sorted(bridge_run.facts["commanded"]), abs=1e-9)
+    # The decoded speeds are those of the good angles alone (within a QEP count per window): a bad
+    # angle latched would have made a jump of up to 2^17 counts.
+    speeds = np.array([m.velocity for m in bridge_run.outputs["/wheel_states"][1:]])
     odom = bridge_run.outputs["/odom"][-1].pose.pose.position
-    report(f"bridge: odometry at ({odom.x:.4f}, {odom.y:.4f}) m after {len(good)} good periods")
-    assert math.hypot(odom.x - 2.5, odom.y - 1.0) < 0.05    # the scenario's start: the bad angles moved nothing
+    report(f"bridge: wheel speeds {speeds.min():.4f}..{speeds.max():.4f} rad/s, odometry at "
+           f"({odom.x:.4f}, {odom.y:.4f}) m after {len(good)} good periods")
+    assert np.max(np.abs(speeds - WHEEL_RATE)) < 0.05
+    assert math.hypot(odom.x - 2.5, odom.y - 1.0) < 0.01    # the scenario's start: it turns on the spot
 
 
 def test_controller_answers_exactly_the_good_feedback_and_starts_at_the_good_initial_pose(controller_run):
