@@ -82,24 +82,31 @@ def record_from_messages(topics: dict[str, list], feedback: str) -> RunRecord:
 
 def report_from_bag(bag_dir: Path, out: Path, scenario=None, run_info: dict | None = None) -> tuple[dict, list[Path]]:
     """metrics.json and pictures in ``out`` from the bag in ``bag_dir``."""
-    from .bag import read_messages
     bag_dir, out = Path(bag_dir), Path(out)
-    info_path = bag_dir / RUN_INFO_FILE
     if scenario is not None:
         from omniguide_core.scenario import scenario_to_dict
         info = {"scenario": scenario_to_dict(scenario), "run": run_info or {}}
-        info_path.write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
-    elif info_path.exists():
-        info = json.loads(info_path.read_text())
+        (bag_dir / RUN_INFO_FILE).write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
     else:
+        info = read_run_info(bag_dir)
+    record = record_from_bag(bag_dir, info)
+    return _write_outputs(record, info["scenario"], info["run"], out)
+
+
+def read_run_info(bag_dir: Path) -> dict:
+    """The bag's ``omniguide_run.json``: the resolved scenario and the run's wall-clock facts."""
+    info_path = Path(bag_dir) / RUN_INFO_FILE
+    if not info_path.exists():
         raise FileNotFoundError(f"{info_path} not found: a bag recorded by './omniguide scenario run' has it")
-    sc = info["scenario"]
-    controller = sc.get("controller", {})
-    feedback = controller.get("feedback", "odom")
-    topics = read_messages(bag_dir, None)
-    record = record_from_messages(topics, feedback)
-    metrics, files = _write_outputs(record, sc, info["run"], out)
-    return metrics, files
+    return json.loads(info_path.read_text())
+
+
+def record_from_bag(bag_dir: Path, info: dict | None = None) -> RunRecord:
+    """The RunRecord of a recorded run, on the feedback its scenario used."""
+    from .bag import read_messages
+    info = read_run_info(bag_dir) if info is None else info
+    feedback = info["scenario"].get("controller", {}).get("feedback", "odom")
+    return record_from_messages(read_messages(Path(bag_dir), None), feedback)
 
 
 def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path) -> tuple[dict, list[Path]]:

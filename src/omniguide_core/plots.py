@@ -63,8 +63,10 @@ def _heading_arrows(axis: Axes, pose: np.ndarray, color: str) -> None:
     axis.quiver(x, y, np.cos(th), np.sin(th), color=color, angles="xy", width=0.004, alpha=0.8, zorder=4)
 
 
-def plot_trajectory(record: RunRecord, path: str | Path, *, title: str = "") -> Path:
-    """x-y plane: reference, ground truth (with heading arrows) and the feedback estimate."""
+def plot_trajectory(record: RunRecord, path: str | Path, *, title: str = "", points: np.ndarray | None = None,
+                    points_label: str = "via points") -> Path:
+    """x-y plane: reference, ground truth (with heading arrows), the feedback estimate and, if given,
+    marked ``points`` (k, 2) such as via points."""
     figure = Figure(figsize=(7.0, 7.0), dpi=_DPI, layout="constrained")
     axis = figure.add_subplot(1, 1, 1)
     reference = record.path_polyline()
@@ -76,6 +78,10 @@ def plot_trajectory(record: RunRecord, path: str | Path, *, title: str = "") -> 
     _heading_arrows(axis, record.truth_pose, _COLORS["truth"])
     axis.plot(*record.truth_pose[0, :2], "o", color="k", ms=8, label="start", zorder=5)
     axis.plot(*record.truth_pose[-1, :2], "s", color="k", ms=6, mfc="none", label="end", zorder=5)
+    if points is not None:
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        axis.plot(points[:, 0], points[:, 1], "D", color=_COLORS["reference"], ms=7, mfc="none", mew=1.5,
+                  label=points_label, zorder=6)
     axis.set_aspect("equal", adjustable="datalim")
     axis.set_xlabel("x [m]")
     axis.set_ylabel("y [m]")
@@ -222,3 +228,162 @@ def write_all_plots(record: RunRecord, out_dir: str | Path, title: str, *, trans
     if record.has_estimates:
         written.append(plot_localization(record, out_dir / "localization.png", title=titles["localization"]))
     return written
+
+
+# --------------------------------------------------------------------------------------------
+# The thesis experiments: Figs. 2.9 and 3.10-3.13
+# --------------------------------------------------------------------------------------------
+
+_ESTIMATE_STYLES = ({"marker": "x", "color": "tab:red"}, {"marker": ".", "color": "tab:blue"},
+                    {"marker": "+", "color": "tab:green"})
+_ARROWS_PER_CASE = 25
+
+
+def pose_estimate_errors(true_pose: np.ndarray, estimates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position error [m] and wrapped heading error [rad] of estimates (n, 3) of one true pose (3,)."""
+    estimates = np.asarray(estimates, dtype=float).reshape(-1, 3)
+    error = pose_error(estimates, np.broadcast_to(np.asarray(true_pose, dtype=float), estimates.shape))
+    return np.hypot(error[:, 0], error[:, 1]), error[:, 2]
+
+
+def plot_static_pose_estimates(path: str | Path, readers_xy: np.ndarray, true_poses: np.ndarray,
+                               estimates: dict[str, list[np.ndarray]], *, reported_xy: np.ndarray | None = None,
+                               threshold_m: float | None = None, title: str = "") -> Path:
+    """Fig. 2.9: pose estimates of many trials at each true pose, on the map and as error CDFs.
+
+    ``true_poses`` (k, 3); ``estimates`` maps a pipeline name to k arrays (n_i, 3) of estimates;
+    ``reported_xy`` (k, 2) the thesis's single estimate at each pose; ``threshold_m`` a claimed bound
+    drawn on the CDFs. Legend entries carry each case's median position and |heading| errors.
+    """
+    true_poses = np.asarray(true_poses, dtype=float).reshape(-1, 3)
+    figure = Figure(figsize=(13.0, 6.5), dpi=_DPI, layout="constrained")
+    ax_map, ax_cdf = figure.subplots(1, 2, gridspec_kw={"width_ratios": [1.1, 1.0]})
+    readers_xy = np.asarray(readers_xy, dtype=float).reshape(-1, 2)
+    ax_map.plot(readers_xy[:, 0], readers_xy[:, 1], "k^", ms=9, label="readers")
+    for (name, per_case), style in zip(estimates.items(), _ESTIMATE_STYLES):
+        for k, (truth, cloud) in enumerate(zip(true_poses, per_case)):
+            cloud = np.asarray(cloud, dtype=float).reshape(-1, 3)
+            position, heading = pose_estimate_errors(truth, cloud)
+            label = (f"{name} at ({truth[0]:g}, {truth[1]:g}): median {np.median(position) * REPORT_CM_PER_M:.0f} cm, "
+                     f"|heading| {np.median(np.abs(heading)) * REPORT_DEG_PER_RAD:.0f} deg (n={len(cloud)})")
+            ax_map.scatter(cloud[:, 0], cloud[:, 1], s=14, alpha=0.45, lw=0.9, label=name if k == 0 else None,
+                           **style)
+            few = cloud[:_ARROWS_PER_CASE]
+            ax_map.quiver(few[:, 0], few[:, 1], np.cos(few[:, 2]), np.sin(few[:, 2]), color=style["color"],
+                          angles="xy", scale_units="xy", scale=4.0, width=0.002, alpha=0.5)
+            ax_cdf.plot(np.sort(position) * REPORT_CM_PER_M, np.linspace(0.0, 1.0, position.size),
+                        color=style["color"], ls=("-", "--", ":")[k % 3], label=label)
+    ax_map.plot(true_poses[:, 0], true_poses[:, 1], "o", ms=14, mfc="none", mec="k", mew=2, label="true position")
+    ax_map.quiver(true_poses[:, 0], true_poses[:, 1], np.cos(true_poses[:, 2]), np.sin(true_poses[:, 2]),
+                  color="k", angles="xy", scale_units="xy", scale=2.0, width=0.005, label="true heading")
+    if reported_xy is not None:
+        reported_xy = np.asarray(reported_xy, dtype=float).reshape(-1, 2)
+        ax_map.plot(reported_xy[:, 0], reported_xy[:, 1], "kX", ms=11, label="thesis's estimate (Fig. 2.9)")
+        misses = np.hypot(*(reported_xy - true_poses[:, :2]).T) * REPORT_CM_PER_M
+        ax_cdf.plot(misses, np.full(misses.size, 0.02), "kX", ms=9, clip_on=False,
+                    label="thesis's errors: " + " / ".join(f"{m:.1f}" for m in misses) + " cm")
+    # why: a few far-off fixes would squeeze the curves into the left edge
+    p95 = max(np.percentile(pose_estimate_errors(truth, cloud)[0], 95.0)
+              for per_case in estimates.values() for truth, cloud in zip(true_poses, per_case) if len(cloud))
+    ax_cdf.set_xlim(0.0, 1.1 * p95 * REPORT_CM_PER_M)
+    if threshold_m is not None:
+        ax_cdf.axvline(threshold_m * REPORT_CM_PER_M, color="0.3", ls="-.", lw=1.0,
+                       label=f"thesis bound {threshold_m * REPORT_CM_PER_M:g} cm")
+    ax_map.set_aspect("equal", adjustable="datalim")
+    ax_map.set(xlabel="x [m]", ylabel="y [m]", title="(a) estimates (first arrows show the estimated heading)")
+    ax_cdf.set(xlabel="position error [cm]", ylabel="fraction of trials",
+               title="(b) position error CDF (to the largest 95th percentile)", ylim=(0.0, 1.0))
+    for axis in (ax_map, ax_cdf):
+        axis.grid(True, alpha=0.3)
+    ax_map.legend(loc="lower right", fontsize="x-small")
+    ax_cdf.legend(loc="lower right", fontsize="x-small")
+    figure.suptitle(title or "static pose estimates")
+    return _save(figure, path)
+
+
+def snapshot_indices(t: np.ndarray, times: Sequence[float]) -> np.ndarray:
+    """Index of the last sample at or before each time (clipped to the record)."""
+    t = np.asarray(t, dtype=float)
+    return np.clip(np.searchsorted(t, np.asarray(times, dtype=float), side="right") - 1, 0, t.size - 1)
+
+
+def _draw_robot(axis: Axes, pose: np.ndarray, radius: float, color: str) -> None:
+    """The platform as its wheel circle, its four wheels and its heading."""
+    x, y, theta = pose
+    ring = np.linspace(0.0, 2.0 * np.pi, 60)
+    axis.plot(x + radius * np.cos(ring), y + radius * np.sin(ring), color=color, lw=1.0)
+    wheels = theta + np.arange(4) * np.pi / 2.0
+    axis.plot(x + radius * np.cos(wheels), y + radius * np.sin(wheels), "s", color=color, ms=4)
+    axis.plot([x, x + radius * np.cos(theta)], [y, y + radius * np.sin(theta)], color=color, lw=2.0)
+
+
+def plot_trajectory_snapshots(record: RunRecord, path: str | Path, times: Sequence[float], *,
+                              robot_radius: float, title: str = "") -> Path:
+    """Fig. 3.10: the run in panels, each up to one of ``times`` (the last panel the whole run):
+    reference path, the reference point and the robot (wheel circle, wheels, heading) at that time."""
+    picks = snapshot_indices(record.t, times)
+    columns = 3
+    rows = int(np.ceil(len(picks) / columns))
+    figure = Figure(figsize=(4.2 * columns, 4.2 * rows), dpi=_DPI, layout="constrained")
+    axes = figure.subplots(rows, columns, squeeze=False).ravel()
+    reference = record.path_polyline()
+    truth = record.truth_pose
+    margin = 2.0 * robot_radius
+    lower = np.minimum(truth[:, :2].min(axis=0), record.reference_pose[:, :2].min(axis=0)) - margin
+    upper = np.maximum(truth[:, :2].max(axis=0), record.reference_pose[:, :2].max(axis=0)) + margin
+    for panel, (axis, k) in enumerate(zip(axes, picks)):
+        axis.plot(reference[:, 0], reference[:, 1], "--", color=_COLORS["reference"], lw=1.2, label="reference")
+        axis.plot(truth[:k + 1, 0], truth[:k + 1, 1], color=_COLORS["truth"], lw=1.5, label="robot (truth)")
+        axis.plot(*record.reference_pose[k, :2], "o", color=_COLORS["reference"], ms=6, label="reference now")
+        _draw_robot(axis, truth[k], robot_radius, _COLORS["truth"])
+        distance = float(np.hypot(*(truth[k, :2] - record.reference_pose[k, :2]))) * REPORT_CM_PER_M
+        axis.set_title(f"({chr(ord('a') + panel)}) t = {record.t[k] - record.t[0]:.1f} s, "
+                       f"|p - p_ref| = {distance:.1f} cm", fontsize="small")
+        axis.set_xlim(lower[0], upper[0])
+        axis.set_ylim(lower[1], upper[1])
+        axis.set_aspect("equal", adjustable="box")
+        axis.grid(True, alpha=0.3)
+    for axis in axes[len(picks):]:
+        axis.set_visible(False)
+    axes[0].legend(loc="best", fontsize="x-small")
+    figure.supxlabel("x [m]")
+    figure.supylabel("y [m]")
+    figure.suptitle(title or "trajectory snapshots")
+    return _save(figure, path)
+
+
+def _component(pose: np.ndarray, row: int) -> np.ndarray:
+    """x or y [m], or the heading unwrapped [deg] (a wrap at +-180 deg is not a motion)."""
+    return np.unwrap(pose[:, 2]) * REPORT_DEG_PER_RAD if row == 2 else pose[:, row]
+
+
+def plot_time_histories(record: RunRecord, path: str | Path, *, title: str = "", transient_s: float = 0.0) -> Path:
+    """Figs. 3.11 and 3.13: x, y, theta of the robot, its reference and the controller's feedback
+    (left) and the errors truth - reference (right) against time."""
+    figure = Figure(figsize=(12.0, 8.0), dpi=_DPI, layout="constrained")
+    axes = figure.subplots(3, 2, sharex=True)
+    t = record.t - record.t[0]
+    error = pose_error(record.truth_pose, record.reference_pose)
+    show_feedback = not _feedback_is_truth(record)
+    names = (("x [m]", "x error [cm]", REPORT_CM_PER_M), ("y [m]", "y error [cm]", REPORT_CM_PER_M),
+             ("theta [deg]", "theta error [deg]", REPORT_DEG_PER_RAD))
+    for row, (state_label, error_label, scale) in enumerate(names):
+        axes[row, 0].plot(t, _component(record.reference_pose, row), "--", color=_COLORS["reference"],
+                          label="reference")
+        axes[row, 0].plot(t, _component(record.truth_pose, row), color=_COLORS["truth"], label="robot (truth)")
+        if show_feedback:
+            axes[row, 0].plot(t, _component(record.feedback_pose, row), ":", color=_COLORS["feedback"],
+                              label="feedback")
+        axes[row, 0].set_ylabel(state_label)
+        axes[row, 0].ticklabel_format(axis="y", useOffset=False)   # why: "+9e1" hides the heading's value
+        axes[row, 1].plot(t, error[:, row] * scale, color=_COLORS["truth"])
+        axes[row, 1].axhline(0.0, color="k", lw=0.5)
+        axes[row, 1].set_ylabel(error_label)
+    for axis in axes.ravel():
+        _shade_transient(axis, t, transient_s)
+        axis.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="best", fontsize="small")
+    axes[2, 0].set_xlabel("t [s]")
+    axes[2, 1].set_xlabel("t [s]")
+    figure.suptitle(title or "time histories")
+    return _save(figure, path)
