@@ -2,7 +2,9 @@
 
 Encoder side, once per control period (one /sim/wheel_states message): shaft angle -> encoder
 counts -> 18-bit QEP registers -> unwrapped counts -> wheel angle and speed -> dead reckoning
-(2.14) -> /wheel_states (decoded) and /odom.
+(2.14) -> /wheel_states (decoded) and /odom. A channel that stops counting while its motor is driven
+and the other three wheels turn latches FAULT_ENCODER_FROZEN (the core's EncoderFreezeDetector); its
+speed then comes from the other three (four omni wheels have one redundant), so /odom stays usable.
 
 Command side (/wheel_cmd, volts): refused when malformed or not finite (counted in
 REJECTED_COMMANDS), else 12-bit DAC codes (clamped, saturation flagged) -> DAC registers -> the
@@ -28,8 +30,8 @@ from omniguide_core.dead_reckoning import DeadReckoner
 from omniguide_core.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.node_params import BRIDGE
 from omniguide_core.params import RobotParams
-from omniguide_core.sopc import (ControlBit, DacCodec, Fault, QepUnwrapper, RegisterMap, WheelVelocityEstimator,
-                                 counts_to_wheel_angle, shaft_angle_to_counts)
+from omniguide_core.sopc import (ControlBit, DacCodec, EncoderFreezeDetector, Fault, QepUnwrapper, RegisterMap,
+                                 WheelVelocityEstimator, counts_to_wheel_angle, shaft_angle_to_counts)
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, bounded_vector, check_stamp, clock_now_s,
                                    finite_vector, make_joint_state, make_odometry, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
@@ -56,6 +58,7 @@ class BridgeNode(Node):
         self.registers.write(self.registers.offset_of("CONTROL"),
                              int(ControlBit.ENABLE | ControlBit.FILTER_ENABLE | ControlBit.WATCHDOG_ENABLE))
         self.dac = DacCodec(bits=self.params.dac_bits, span_v=(-self.params.voltage_limit, self.params.voltage_limit))
+        self.encoder_watch = EncoderFreezeDetector(p["control_rate_hz"])
         self.unwrapper = [QepUnwrapper(bits=self.params.qep_bits) for _ in range(4)]
         self.velocity = WheelVelocityEstimator(self.params, rate_hz=p["control_rate_hz"], window=p["velocity_window"])
         self.odometry = DeadReckoner(self.params, method=p["dead_reckoning"], initial_pose=p["initial_pose"],
@@ -115,7 +118,7 @@ class BridgeNode(Node):
                 self.registers.set_qep(i, int(count))
             raw = [self.registers.read(self.registers.offset_of(f"QEP{i}")) for i in range(4)]
         unwrapped = np.array([u.update(r) for u, r in zip(self.unwrapper, raw)], dtype=np.int64)
-        omega = self.velocity.update(unwrapped)
+        omega = self.watch_encoders(unwrapped, self.velocity.update(unwrapped))
         dt = self.period if self.last_wheel_stamp is None else stamp - self.last_wheel_stamp
         pose = self.odometry.update(omega, dt)
         self.last_wheel_stamp = stamp
@@ -129,6 +132,20 @@ class BridgeNode(Node):
                                            pose_cov=self.odometry.covariance()))
         self.pub_wheels.publish(self.last_outputs[0])
         self.pub_odom.publish(self.last_outputs[1])
+
+    def watch_encoders(self, unwrapped: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """FAULT_FLAGS.ENCODER_FROZEN while a QEP channel is frozen (the core's EncoderFreezeDetector);
+        the frozen wheel's speed from the other three, so the odometry stays usable."""
+        with self.lock:
+            volts = self.dac.code_to_voltage(np.asarray(self.registers.dac_output_codes()))
+            newly = self.encoder_watch.update(unwrapped, volts)
+            if self.encoder_watch.frozen.any():
+                self.registers.set_fault(Fault.ENCODER_FROZEN)   # raised again after a CLEAR_FAULTS while it lasts
+        for channel in newly:
+            self.counters["encoder_freezes"] = self.counters.get("encoder_freezes", 0) + 1
+            self.get_logger().error(f"QEP{channel} frozen: no count for {self.encoder_watch.periods} periods while "
+                                    f"driven and the other wheels turn; its speed now comes from the other three")
+        return self.encoder_watch.repair(omega)
 
     def republish_for_resend(self) -> None:
         """The sim re-sent the period it waits on: repeat our outputs so the chain answers again."""
@@ -209,6 +226,7 @@ class BridgeNode(Node):
             DiagnosticStatus.WARN if faults else DiagnosticStatus.OK
         status.message = "watchdog tripped" if self.watchdog_tripped else (f"faults: {faults!r}" if faults else "ok")
         values = {**self.counters, "fault_flags": int(faults), "rejected_register": rejected}
+        values["frozen_encoders"] = np.flatnonzero(self.encoder_watch.frozen).tolist()
         if self.server is not None:
             values["tcp_address"] = f"{self.server.address[0]}:{self.server.address[1]}"
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

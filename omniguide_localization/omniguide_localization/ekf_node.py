@@ -9,7 +9,9 @@ with the same message.
 ZigBee updates, gated on the Mahalanobis distance (``gate_sigma``):
 * ``mode: loose``: each /zigbee/pose fix, C = [I_2 0] (2.16)-(2.22);
 * ``mode: tight``: each reading of /zigbee/rssi through h(x) = A_i - 10 n_i log10 |p - T_i|, one reader
-  at a time, so it keeps correcting with fewer than three readers in view.
+  at a time, so it keeps correcting with fewer than three readers in view. Each reader's readings
+  pass its health monitor first (fusion.ReaderHealth): a stuck reader, or one whose innovations stay
+  biased while the others agree, is quarantined, and /diagnostics names it (level WARN).
 A measurement is fused at its own stamp once the filter is ``fix_delay_s`` / ``rssi_delay_s`` past it
 (:class:`omniguide_core.localization.LaggedPoseFilter`), so the output does not depend on how
 fast the ZigBee chain happened to deliver: lockstep runs repeat.
@@ -32,7 +34,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud
 from std_srvs.srv import Trigger
 
-from omniguide_core.fusion import STATUS_OK, FusionError, PoseFilter, PoseFilterConfig
+from omniguide_core.fusion import READER_OK, STATUS_OK, FusionError, PoseFilter, PoseFilterConfig
 from omniguide_core.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.localization import CorrectionSmoother, LaggedPoseFilter, body_twist_covariance
 from omniguide_core.node_params import EKF
@@ -143,7 +145,7 @@ class EkfNode(Node):
 
     def watch_status(self, stamp: float) -> None:
         initialized = self.filter.t_reset is not None or not self.p["require_initial_pose"]
-        mode = self.filter.filter.status(stamp)["mode"] if initialized else STATUS_UNINITIALIZED
+        mode = self.filter.filter.mode(stamp) if initialized else STATUS_UNINITIALIZED
         if mode != self.status_mode:
             self.status_mode = mode
             if mode == STATUS_OK:
@@ -246,6 +248,7 @@ class EkfNode(Node):
         values: dict = {"mode": self.p["mode"], "initialized": self.initialized, "status": self.status_mode,
                         **self.counters}
         values.update({f"rejected_{k}": v for k, v in self.rejected.items()})
+        quarantined: list[str] = []
         if self.last_stamp is not None:
             status = f.filter.status(self.last_stamp)
             values["zigbee_age_s"] = status["zigbee_age"] if self.initialized else float("nan")
@@ -254,11 +257,16 @@ class EkfNode(Node):
             values["position_std_m"] = status["position_std"]
             values["heading_std_deg"] = math.degrees(status["heading_std"])
             values["x"], values["y"], values["theta"] = (float(v) for v in f.pose)
+            for reader, health in status["readers"].items():
+                values.update({f"reader {reader} {key}": value for key, value in health.items()})
+            quarantined = [f"{reader} {h['state']}" for reader, h in status["readers"].items()
+                           if h["state"] != READER_OK]
         values.update({"too_old": f.too_old, "discarded_before_reset": f.discarded_before_reset,
                        "replayed_periods": f.replayed_periods})
-        level = OK if self.status_mode == STATUS_OK else WARN
+        level = OK if self.status_mode == STATUS_OK and not quarantined else WARN
+        message = self.status_mode + (f"; quarantined: {', '.join(quarantined)}" if quarantined else "")
         stamp = sec_to_time(self.last_stamp or 0.0)
-        self.pub_diag.publish(make_diagnostics(stamp, NODE_NAME, level, self.status_mode, values))
+        self.pub_diag.publish(make_diagnostics(stamp, NODE_NAME, level, message, values))
 
 
 main = main_for(EkfNode)

@@ -12,7 +12,11 @@ process noise B Q B^T (2.20) leaves B undefined (erratum 12). Here:
 * tight update with one reader's RSSI through h(X) = A_i - 10 n_i log10 |p - T_i|, usable with
   fewer than three readers in view.
 
-Every update is gated on the Mahalanobis distance of its innovation. Gain and covariance update
+Every update is gated on the Mahalanobis distance of its innovation. The gate alone does not stop a
+reader that keeps repeating one value (a few dB of innovation per metre of range error: it stays
+inside the gate while it drags the estimate) nor the fraction of a biased reader's readings that
+falls inside the gate, so each reader's RSSI goes through a :class:`ReaderHealth` monitor first
+(stuck and inconsistent readers are quarantined, counted and reported). Gain and covariance update
 are filterpy's ``ExtendedKalmanFilter.update`` (Joseph form, (I-KH) P (I-KH)^T + K R K^T, which
 stays positive definite for any gain); the covariance is re-symmetrized and its variances capped
 after every step.
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
 from dataclasses import dataclass, fields
 from typing import Callable, Optional
 
@@ -67,6 +72,11 @@ class PoseFilterConfig:
     max_position_std, max_heading_std: caps on sqrt(P_xx), sqrt(P_yy) [m] and sqrt(P_thth) [rad].
         A capped variance scales its row and column (correlations kept, P stays PD). Beyond pi the
         heading is simply unknown; 100 m is far beyond any building the readers cover.
+    reader_window, reader_min_readings, stuck_readings, reader_bias_limit, reader_release_limit:
+        the per-reader monitor (:class:`ReaderHealth`): its window of normalized innovations, how
+        many it needs before it judges, how many identical readings in a row mean a stuck reader,
+        and the |median normalized innovation| beyond which a reader is quarantined and below which
+        it is readmitted. reader_quarantine: False = judge and count, but fuse every reading anyway.
     """
 
     wheel_noise_floor: float = 0.05
@@ -76,6 +86,16 @@ class PoseFilterConfig:
     zigbee_timeout: float = 2.0
     max_position_std: float = 100.0
     max_heading_std: float = math.pi
+    # 4 s at 5 Hz. The median of 20 N(0, 1) innovations has a std of 0.28: 2.0 is 7 of them, far
+    # beyond calibration error; a +20 dB bias reads about 5.
+    reader_window: int = 20
+    reader_min_readings: int = 10
+    # Integer dBm with >= 1 dB of shadowing: 10 equal readings in a row happen with p < 3e-4 (< 1e-9
+    # at the 4 dB of the site), while a hung reader repeats itself for ever.
+    stuck_readings: int = 10
+    reader_bias_limit: float = 2.0
+    reader_release_limit: float = 1.0
+    reader_quarantine: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -83,9 +103,16 @@ class PoseFilterConfig:
             for value in (values if isinstance(values, tuple) else (values,)):
                 if not math.isfinite(float(value)) or float(value) < 0.0:
                     raise FusionError(f"PoseFilterConfig.{f.name} must be finite and >= 0, got {values!r}")
-        for name in ("gate_sigma", "zigbee_timeout", "max_position_std", "max_heading_std"):
+        for name in ("gate_sigma", "zigbee_timeout", "max_position_std", "max_heading_std", "reader_bias_limit",
+                     "reader_window", "reader_min_readings", "stuck_readings"):
             if getattr(self, name) <= 0.0:
                 raise FusionError(f"PoseFilterConfig.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("reader_window", "reader_min_readings", "stuck_readings"):
+            if getattr(self, name) != int(getattr(self, name)):
+                raise FusionError(f"PoseFilterConfig.{name} must be a whole number, got {getattr(self, name)}")
+        if self.reader_release_limit > self.reader_bias_limit or self.reader_min_readings > self.reader_window:
+            raise FusionError("PoseFilterConfig: need reader_release_limit <= reader_bias_limit and "
+                              "reader_min_readings <= reader_window")
         if len(self.process_noise_floor) != 3:
             raise FusionError("PoseFilterConfig.process_noise_floor must have 3 entries (x, y, theta)")
 
@@ -193,6 +220,7 @@ class PoseFilter:
         self.rejected = {source: 0 for source in SOURCES}
         self.last_accepted: dict[str, Optional[float]] = {source: None for source in SOURCES}
         self.last_mahalanobis: Optional[float] = None
+        self.readers: dict[str, ReaderHealth] = {}     # by reader_label(position), first heard first
         self.reset(pose, covariance, t)
 
     # ----------------------------------------------------------------------------------------
@@ -211,13 +239,18 @@ class PoseFilter:
 
     def reset(self, pose, covariance, t: float = 0.0) -> None:
         """Restart at ``pose`` with ``covariance`` (e.g. a PoseInitializer result) at time t.
-        The accept/reject counts are kept; the ZigBee timeout clock restarts at t."""
+        The accept/reject counts and the readers' health are kept; the ZigBee timeout clock restarts at t."""
+        self.restore(pose, covariance)
+        self._t_reset = _finite_time(t)
+
+    def restore(self, pose, covariance) -> None:
+        """Set the state back to an earlier (pose, covariance), e.g. to fuse a late measurement at
+        its stamp, without restarting the ZigBee timeout clock: refused readings are no news."""
         pose = _finite_vector("pose", pose, 3).copy()
         pose[2] = wrap_angle(pose[2])
         self._ekf.x = pose
         self._ekf.P = _covariance_matrix("covariance", covariance, 3, allow_singular=True)
         self._bound_covariance()
-        self._t_reset = _finite_time(t)
 
     # ----------------------------------------------------------------------------------------
     # prediction (2.15), (2.19)-(2.20)
@@ -265,7 +298,23 @@ class PoseFilter:
 
         One reader at a time: even a single reader in view corrects the position along the line
         to it, where a loose fix needs three. ``sigma_db`` is the per-reading RSSI std (shadowing).
+        The reading goes through the reader's :class:`ReaderHealth` first: a quarantined reader's
+        readings are judged but not fused. True if fused.
         """
+        T, z, R, H_of, h_of = self._rssi_model(reader_xyz, calib, rssi_dbm, sigma_db, tag_height)
+        t = _finite_time(t)
+        innovation = float(z[0] - h_of(self._ekf.x)[0])
+        H = H_of(self._ekf.x)
+        normalized = innovation / math.sqrt(float((H @ self._ekf.P @ H.T)[0, 0] + R[0, 0]))
+        health = self.readers.setdefault(reader_label(T), ReaderHealth(self.config))
+        if not health.admits(float(z[0]), normalized, self._reader_agreement(health)) and self.config.reader_quarantine:
+            return False
+        accepted = self._gated_update("rssi", t, z, R, H_of, h_of, np.subtract)
+        health.count_update(accepted)
+        return accepted
+
+    def _rssi_model(self, reader_xyz, calib: ReaderCalibration, rssi_dbm: float, sigma_db: float,
+                    tag_height: float):
         T = _finite_vector("reader_xyz", reader_xyz, 3)
         z = np.array([_finite_scalar("rssi_dbm", rssi_dbm)])
         sigma = _finite_scalar("sigma_db", sigma_db)
@@ -273,10 +322,17 @@ class PoseFilter:
             raise FusionError(f"sigma_db must be > 0, got {sigma_db}")
         z_tag = _finite_scalar("tag_height", tag_height)
         R = np.array([[sigma * sigma]])
-        return self._gated_update("rssi", t, z, R,
-                                  lambda x: rssi_model(x, T, calib, z_tag)[1],
-                                  lambda x: np.array([rssi_model(x, T, calib, z_tag)[0]]),
-                                  np.subtract)
+        return (T, z, R, lambda x: rssi_model(x, T, calib, z_tag)[1],
+                lambda x: np.array([rssi_model(x, T, calib, z_tag)[0]]))
+
+    def _reader_agreement(self, candidate: "ReaderHealth") -> bool:
+        """Whether the admitted readers other than ``candidate`` agree with the estimate: at least one
+        has been judged, and none of them is beyond the bias limit. One reader at odds with the
+        others is that reader's fault; all of them at odds is the estimate's (after wheel slip, a
+        long silence), and quarantining them would leave the filter blind for good."""
+        others = [h for h in self.readers.values() if h is not candidate and h.state == READER_OK
+                  and h.median_innovation is not None]
+        return bool(others) and all(abs(h.median_innovation) <= self.config.reader_bias_limit for h in others)
 
     def _gated_update(self, source: str, t: float, z: np.ndarray, R: np.ndarray,
                       H_of: Callable, h_of: Callable, residual: Callable) -> bool:
@@ -316,18 +372,95 @@ class PoseFilter:
                                    if k in ZIGBEE_SOURCES and s is not None and s >= self._t_reset]
         return _finite_time(t) - max(times)
 
+    def mode(self, t: float) -> str:
+        """'ok', or 'predict-only (zigbee timeout)' after zigbee_timeout without an accepted ZigBee update."""
+        return STATUS_OK if self.zigbee_age(t) <= self.config.zigbee_timeout else STATUS_ZIGBEE_TIMEOUT
+
     def status(self, t: float) -> dict:
-        """'ok' or 'predict-only (zigbee timeout)', with the per-source counts and times."""
-        age = self.zigbee_age(t)
+        """mode(t), with the per-source counts and times and each reader's health."""
         return {
-            "mode": STATUS_OK if age <= self.config.zigbee_timeout else STATUS_ZIGBEE_TIMEOUT,
-            "zigbee_age": age,
+            "mode": self.mode(t),
+            "zigbee_age": self.zigbee_age(t),
             "accepted": dict(self.accepted),
             "rejected": dict(self.rejected),
             "last_accepted": dict(self.last_accepted),
             "position_std": float(math.sqrt(max(self._ekf.P[0, 0], self._ekf.P[1, 1]))),
             "heading_std": float(math.sqrt(self._ekf.P[2, 2])),
+            "readers": {label: health.summary() for label, health in self.readers.items()},
         }
+
+
+READER_OK = "ok"
+READER_STUCK = "stuck"
+READER_INCONSISTENT = "inconsistent"
+
+
+def reader_label(reader_xyz) -> str:
+    """How a reader is named in status() and /diagnostics: where it is, to the centimetre
+    (READER_POSITION_TOLERANCE: two readers closer than that are the same reader)."""
+    x, y, z = (float(v) for v in reader_xyz)
+    return f"({x:.2f}, {y:.2f}, {z:.2f})"
+
+
+class ReaderHealth:
+    """Innovation consistency of one ZigBee reader, and its quarantine.
+
+    Every reading is judged before it is fused, quarantined or not:
+
+    * stuck: its last ``stuck_readings`` readings are identical. Shadowing makes a real reader's
+      readings vary; a hung one repeats its last value while the robot moves;
+    * inconsistent: the median of its last ``reader_window`` normalized innovations
+      (RSSI - h(X)) / sqrt(S) is beyond ``reader_bias_limit`` while the other admitted readers agree
+      with the estimate (:meth:`PoseFilter._reader_agreement`); readmitted once the median is back
+      within ``reader_release_limit``. The median, not the mean: multipath excursions of either
+      sign are the gate's business.
+
+    A quarantined reader's readings are not fused, so they cannot drag the estimate that judges them.
+    """
+
+    def __init__(self, config: PoseFilterConfig) -> None:
+        self.config = config
+        self._values: deque[float] = deque(maxlen=config.stuck_readings)
+        self._innovations: deque[float] = deque(maxlen=config.reader_window)
+        self.state = READER_OK
+        self.counts = {"accepted": 0, "gated": 0, READER_STUCK: 0, READER_INCONSISTENT: 0, "quarantines": 0}
+
+    @property
+    def median_innovation(self) -> Optional[float]:
+        if len(self._innovations) < self.config.reader_min_readings:
+            return None
+        return float(np.median(self._innovations))
+
+    def admits(self, rssi_dbm: float, normalized_innovation: float, others_agree: bool) -> bool:
+        """Record one reading; whether it may be fused (else it is counted under the reason)."""
+        self._values.append(rssi_dbm)
+        self._innovations.append(normalized_innovation)
+        state = self._judge(others_agree)
+        if state != READER_OK and self.state == READER_OK:
+            self.counts["quarantines"] += 1
+        self.state = state
+        if state != READER_OK:
+            self.counts[state] += 1
+        return state == READER_OK
+
+    def _judge(self, others_agree: bool) -> str:
+        if len(self._values) == self._values.maxlen and min(self._values) == max(self._values):
+            return READER_STUCK
+        median = self.median_innovation
+        if median is None:
+            return READER_OK
+        if self.state == READER_INCONSISTENT:
+            return READER_INCONSISTENT if abs(median) > self.config.reader_release_limit else READER_OK
+        if abs(median) > self.config.reader_bias_limit and others_agree:
+            return READER_INCONSISTENT
+        return READER_OK
+
+    def count_update(self, accepted: bool) -> None:
+        self.counts["accepted" if accepted else "gated"] += 1
+
+    def summary(self) -> dict:
+        median = self.median_innovation
+        return {"state": self.state, **self.counts, "median_innovation": float("nan") if median is None else median}
 
 
 # --------------------------------------------------------------------------------------------

@@ -128,6 +128,11 @@ class Outage:
     t_end: float
 
 
+def silent(outages: Sequence[Outage], reader: int, t: float) -> bool:
+    """Whether an outage covers ``reader`` at t."""
+    return any(o.reader in (-1, reader) and o.t_start <= t < o.t_end for o in outages)
+
+
 def outages_from_flat(values: Sequence[float]) -> list[Outage]:
     """[reader, t_start, t_end, ...] triples; [] or [0.0]-style placeholders of length < 3 = none."""
     values = list(values)
@@ -164,7 +169,7 @@ class ReadingSchedule:
         self._next: Optional[np.ndarray] = None
 
     def silent(self, reader: int, t: float) -> bool:
-        return any(o.reader in (-1, reader) and o.t_start <= t < o.t_end for o in self.outages)
+        return silent(self.outages, reader, t)
 
     def due(self, t: float) -> list[int]:
         """Readers that report at stamp t (each at most once per call; missed slots are not caught up)."""
@@ -724,7 +729,7 @@ class LaggedPoseFilter:
             return
         start = max(0, bisect.bisect_right(times, usable[0].t + _TIME_EPS) - 1)
         snapshot = self._history[start]
-        self.filter.reset(snapshot.pose, snapshot.covariance, snapshot.t)
+        self.filter.restore(snapshot.pose, snapshot.covariance)   # a refused reading must not restart the timeout
         queue = list(usable)
         for i in range(start, len(self._history)):
             if i > start:
