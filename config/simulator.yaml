@@ -12,7 +12,7 @@ simulator:
     initial_pose: [0.0, 0.0, 0.0]   # [m, m, rad]
     duration_s: 0.0             # 0 = run until stopped
     lockstep_resend_s: 1.0      # re-publish period k if unanswered (wall seconds): only a first message lost to discovery needs it
-    lockstep_timeout_s: 2.0     # then apply 0 V and count a missed period
+    lockstep_timeout_s: 2.0     # then apply 0 V and count a missed period (the first period waits up to 30 s: start-up)
     autostart: true             # false = wait for ~/start (std_srvs/Trigger)
     start_delay_s: 0.5
     gui: false

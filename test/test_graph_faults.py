@@ -3,7 +3,7 @@
 * f: the simulator and the bridge run in lockstep with a scripted stand-in for the controller (a
   probe node answering every /odom with the next command of a script that mixes good volts
   with NaN, inf, wrong-length and absurd ones); node start-ups with broken parameter files.
-* g: the whole graph runs; the controller is SIGKILLed mid-run.
+* g: the whole graph runs; the controller is SIGKILLed mid-run: watchdog, 0 V, brakes, stop.
 * h: the bridge's TCP register socket, on the bridge of f.
 
 Measured numbers are printed (pytest -s) with the prefix "[faults]".
@@ -268,14 +268,13 @@ def test_f_bad_parameter_stops_the_node_at_start_with_exit_code_2(refused_starts
 # ------------------------------------------------------------------------------------------
 
 KILL_AT_SIM_S = 5.0
-COAST_S = 2.0
+STOP_WITHIN_S = 2.0             # the issue's bound: under 1 cm/s within 2 s of the trip
+STOPPED_M_S = 0.01
 
 
-def test_g_killed_controller_trips_the_watchdog_and_the_robot_coasts_to_a_stop(private_domain_env, tmp_path):
+def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_within_2_s(private_domain_env, tmp_path):
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
-    from omniguide_core.dynamics import OmniDynamics
-    from omniguide_core.params import RobotParams
     from omniguide_ros.convert import odometry_to_state
     # Start on the line's reference so the robot cruises at 0.2 m/s when the controller dies.
     params_file, params = gh.scenario_params_file(
@@ -309,9 +308,10 @@ def test_g_killed_controller_trips_the_watchdog_and_the_robot_coasts_to_a_stop(p
                                     probe.received("/sim/motor_voltage") if w > killed_at), 5.0, "0 V")
             tripped_stamp = next(gh.stamp_s(m) for w, m in probe.received("/sim/motor_voltage")
                                  if w > killed_at and np.all(np.asarray(m.effort) == 0.0))
-            gh.wait_for(lambda: sim_time() >= tripped_stamp + COAST_S + 0.1, 30.0, "the coast")
+            gh.wait_for(lambda: sim_time() >= tripped_stamp + STOP_WITHIN_S + 0.1, 30.0, "the stop")
             assert nodes.alive("simulator") and nodes.alive("bridge")
             bridge_log = nodes.log("bridge")
+            sim_log = nodes.log("simulator")
     commands = probe.received("/wheel_cmd")
     voltages = probe.received("/sim/motor_voltage")
     truth = probe.received("/sim/ground_truth")
@@ -323,30 +323,37 @@ def test_g_killed_controller_trips_the_watchdog_and_the_robot_coasts_to_a_stop(p
     states = {gh.stamp_s(m): odometry_to_state(m) for _, m in truth}
     t_trip = tripped_stamp
     speed = {t: math.hypot(*state[2][:2]) for t, state in states.items() if t >= t_trip}
-    v_trip, v_coast = speed[t_trip], speed[min(speed, key=lambda t: abs(t - (t_trip + COAST_S)))]
-    # The same coast on the core model: 0 V, the true plant, from the state at the trip.
-    _, pose, velocity = states[t_trip]
-    plant = OmniDynamics(RobotParams())
-    x = np.concatenate([pose, velocity])
-    predicted = {}
-    for k in range(1, int(round(20.0 / 0.01)) + 1):
-        for _ in range(10):
-            x = plant.step(x, np.zeros(4), 0.001)
-        predicted[round(k * 0.01, 2)] = math.hypot(x[3], x[4])
-    v_model = predicted[COAST_S]
-    stop_s = next(t for t, v in predicted.items() if v < 0.01)
+    v_trip = speed[t_trip]
+    v_stop = speed[min(speed, key=lambda t: abs(t - (t_trip + STOP_WITHIN_S)))]
+    stopped_after = next(t - t_trip for t in sorted(speed) if speed[t] < STOPPED_M_S)
     report(f"g watchdog: first 0 V {latency * 1e3:.1f} ms after the last /wheel_cmd "
            f"({(first_zero - killed_at) * 1e3:.1f} ms after SIGKILL); speed {v_trip:.4f} m/s at the trip, "
-           f"{v_coast:.4f} m/s {COAST_S:g} s later (core model at 0 V: {v_model:.4f}); "
-           f"below 1 cm/s after {stop_s:.1f} s of coasting (model)")
-    assert "watchdog: no /wheel_cmd for 100 ms" in bridge_log
+           f"below {STOPPED_M_S * 100:g} cm/s {stopped_after:.2f} s later, {v_stop:.5f} m/s at "
+           f"{STOP_WITHIN_S:g} s (unbraked, 0 V alone would take {_unbraked_stop_s(states[t_trip]):.1f} s)")
+    assert "watchdog: no /wheel_cmd for 100 ms" in bridge_log and "brakes applied" in bridge_log
+    assert "wheel brakes applied" in sim_log
     assert WATCHDOG_S - 0.015 <= latency <= WATCHDOG_S + WATCHDOG_SLACK_S
     assert len(after) > 100 and all(np.all(v == 0.0) for v in after)
     assert v_trip > 0.15
     speeds = [speed[t] for t in sorted(speed)]
     assert all(b <= a + 1e-3 for a, b in zip(speeds, speeds[1:])), "the robot sped up at 0 V"
-    # At 0 V only the motors' viscous friction c brakes: the graph's plant coasts as the model says.
-    assert v_coast == pytest.approx(v_model, rel=0.1)
+    assert stopped_after <= STOP_WITHIN_S
+    assert all(v < STOPPED_M_S for t, v in speed.items() if t >= t_trip + STOP_WITHIN_S)
+
+
+def _unbraked_stop_s(state) -> float:
+    """How long the core model of the plant takes to fall below 1 cm/s at 0 V with no brake."""
+    from omniguide_core.dynamics import OmniDynamics
+    from omniguide_core.params import RobotParams
+    _, pose, velocity = state
+    plant = OmniDynamics(RobotParams())
+    x = np.concatenate([pose, velocity])
+    for k in range(1, 3001):
+        for _ in range(10):
+            x = plant.step(x, np.zeros(4), 0.001)
+        if math.hypot(x[3], x[4]) < STOPPED_M_S:
+            return k * 0.01
+    return float("inf")
 
 
 # ------------------------------------------------------------------------------------------

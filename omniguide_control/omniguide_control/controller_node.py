@@ -31,22 +31,21 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from omniguide_core.assembly import make_controller, make_goal_trajectory, make_trajectory
 from omniguide_core.control import PlatformState, Reference
 from omniguide_core.localization import compose_pose, trajectory_from_estimated_start
 from omniguide_core.node_params import CONTROLLER
+from omniguide_core.stamps import StampOrder, order_of
 from omniguide_core.params import ControllerGains, RobotParams
 from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, WHEEL_NAMES, RejectedMessage, check_stamp, checked_map_pose,
                                    checked_pose, clock_now_s, make_joint_state, make_odometry, odometry_to_state,
                                    pose_to_msg, sec_to_time, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
-from omniguide_ros.qos import RELIABLE
+from omniguide_ros.qos import LATCHED, RELIABLE
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
 STATE_NAMES = ["error_x", "error_y", "error_theta", "beta_hat", "saturated", "lyapunov",
                "compute_us", "missed_periods", "rejected_feedback"]
@@ -78,7 +77,8 @@ class ControllerNode(Node):
         self.last_feedback_wall = time.monotonic()
         self.hold_pose: np.ndarray | None = None
         self.timed_out = False
-        self.counters = {"steps": 0, "missed_periods": 0, "rejected_feedback": 0, "duplicates": 0}
+        self.counters = {"steps": 0, "missed_periods": 0, "rejected_feedback": 0, "duplicates": 0,
+                         "time_jumps_back": 0}
 
         self.pub_cmd = self.create_publisher(JointState, "/wheel_cmd", RELIABLE)
         self.pub_state = self.create_publisher(JointState, "/controller/state", RELIABLE)
@@ -220,6 +220,11 @@ class ControllerNode(Node):
             return
         self.last_feedback_wall = time.monotonic()
         self.timed_out = False
+        if order_of(stamp, self.last_stamp, self.p["time_jump_back_s"]) is StampOrder.JUMP_BACK:
+            self.counters["time_jumps_back"] += 1
+            self.get_logger().warn(f"time jumped back from {self.last_stamp:.3f} s to {stamp:.3f} s "
+                                   f"(a restarted simulator or bag): the trajectory starts over")
+            self.last_stamp = self.t0 = None
         if self.last_stamp is not None and stamp <= self.last_stamp + 0.5 * self.period:
             if stamp == self.last_stamp and self.last_command is not None:
                 self.counters["duplicates"] += 1

@@ -9,7 +9,8 @@ speed then comes from the other three (four omni wheels have one redundant), so 
 Command side (/wheel_cmd, volts): refused when malformed or not finite (counted in
 REJECTED_COMMANDS), else 12-bit DAC codes (clamped, saturation flagged) -> DAC registers -> the
 analog voltages on /sim/motor_voltage. The watchdog (the register map's) drives every channel to
-0 V when commands stop for WATCHDOG_TIMEOUT_MS, and latches FAULT_WATCHDOG. It runs only while
+0 V when commands stop for WATCHDOG_TIMEOUT_MS, latches FAULT_WATCHDOG and applies the wheel
+brakes (/sim/wheel_brake, latched; released when commands resume). It runs only while
 a latched period waits for its command, so a simulator that pauses (lockstep, a slow step) is not
 mistaken for a dead controller; a dead controller still trips it within its timeout.
 
@@ -25,18 +26,20 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 from omniguide_core.dead_reckoning import DeadReckoner
 from omniguide_core.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.node_params import BRIDGE
 from omniguide_core.params import RobotParams
+from omniguide_core.stamps import StampOrder, order_of
 from omniguide_core.sopc import (ControlBit, DacCodec, EncoderFreezeDetector, Fault, QepUnwrapper, RegisterMap,
                                  WheelVelocityEstimator, counts_to_wheel_angle, shaft_angle_to_counts)
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, bounded_vector, check_stamp, clock_now_s,
                                    finite_vector, make_joint_state, make_odometry, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
-from omniguide_ros.qos import RELIABLE
+from omniguide_ros.qos import LATCHED, RELIABLE
 
 from .register_server import RegisterServer
 
@@ -59,22 +62,19 @@ class BridgeNode(Node):
                              int(ControlBit.ENABLE | ControlBit.FILTER_ENABLE | ControlBit.WATCHDOG_ENABLE))
         self.dac = DacCodec(bits=self.params.dac_bits, span_v=(-self.params.voltage_limit, self.params.voltage_limit))
         self.encoder_watch = EncoderFreezeDetector(p["control_rate_hz"])
-        self.unwrapper = [QepUnwrapper(bits=self.params.qep_bits) for _ in range(4)]
-        self.velocity = WheelVelocityEstimator(self.params, rate_hz=p["control_rate_hz"], window=p["velocity_window"])
-        self.odometry = DeadReckoner(self.params, method=p["dead_reckoning"], initial_pose=p["initial_pose"],
-                                     position_variance_per_metre=p["position_variance_per_metre"],
-                                     heading_variance_per_metre=p["heading_variance_per_metre"],
-                                     heading_variance_per_radian=p["heading_variance_per_radian"])
-        self.last_wheel_stamp = None           # the period the sim waits on (lockstep)
-        self.last_wheel_msg_stamp = None
-        self.answered_stamp = None             # the last period a voltage was sent for
+        self.reset_encoder_side()
+        self.last_wheel_wall: float | None = None
+        self.sim_silent = False
         self.commands_seen = False
         self.watchdog_tripped = False
         self.last_tick = time.monotonic()
         self.counters = {"periods": 0, "commands": 0, "rejected_commands": 0, "rejected_wheel_states": 0,
-                         "watchdog_trips": 0, "saturated_commands": 0}
+                         "watchdog_trips": 0, "saturated_commands": 0, "brake_applications": 0,
+                         "late_wheel_states": 0, "time_jumps_back": 0, "sim_timeouts": 0}
 
         self.pub_motor = self.create_publisher(JointState, "/sim/motor_voltage", RELIABLE)
+        self.pub_brake = self.create_publisher(Bool, "/sim/wheel_brake", LATCHED)
+        self.brake_published: bool | None = None
         self.pub_wheels = self.create_publisher(JointState, "/wheel_states", RELIABLE)
         self.pub_odom = self.create_publisher(Odometry, "/odom", RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -92,6 +92,19 @@ class BridgeNode(Node):
             + (f", register socket {self.server.address[0]}:{self.server.address[1]}" if self.server else ""))
 
     # -- encoder side -------------------------------------------------------------------------
+    def reset_encoder_side(self) -> None:
+        """Power-on state of the encoder chain: a restarted simulator or bag starts time over."""
+        p = self.p
+        self.unwrapper = [QepUnwrapper(bits=self.params.qep_bits) for _ in range(4)]
+        self.velocity = WheelVelocityEstimator(self.params, rate_hz=p["control_rate_hz"], window=p["velocity_window"])
+        self.odometry = DeadReckoner(self.params, method=p["dead_reckoning"], initial_pose=p["initial_pose"],
+                                     position_variance_per_metre=p["position_variance_per_metre"],
+                                     heading_variance_per_metre=p["heading_variance_per_metre"],
+                                     heading_variance_per_radian=p["heading_variance_per_radian"])
+        self.last_wheel_stamp = None           # the period the sim waits on (lockstep)
+        self.last_wheel_msg_stamp = None
+        self.answered_stamp = None             # the last period a voltage was sent for
+
     def on_wheel_states(self, msg: JointState) -> None:
         try:
             # Beyond MAX_ABS_STATE a shaft angle is no encoder's: its count would not even fit the latch.
@@ -100,18 +113,28 @@ class BridgeNode(Node):
             self.counters["rejected_wheel_states"] += 1
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
+        self.last_wheel_wall = time.monotonic()
+        if self.sim_silent:
+            self.sim_silent = False
+            self.get_logger().info("/sim/wheel_states back")
         try:   # a period far ahead would make every later one look late: the latch only moves forward
             stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self))
         except RejectedMessage as exc:
             tally(self.counters, "rejected_wheel_stamps")
             self.get_logger().warn(f"rejected: /sim/wheel_states {exc}", throttle_duration_sec=1.0)
             return
-        if self.last_wheel_stamp is not None and stamp <= self.last_wheel_stamp:
-            if stamp == self.last_wheel_stamp:
-                self.republish_for_resend()
-            else:
-                tally(self.counters, "late_wheel_states")
-            return  # late or reordered: the QEP latch only moves forward
+        order = order_of(stamp, self.last_wheel_stamp, self.p["time_jump_back_s"])
+        if order is StampOrder.RESEND:
+            self.republish_for_resend()
+            return
+        if order is StampOrder.LATE:
+            self.counters["late_wheel_states"] += 1
+            return  # reordered: the QEP latch only moves forward
+        if order is StampOrder.JUMP_BACK:
+            self.counters["time_jumps_back"] += 1
+            self.get_logger().warn(f"time jumped back from {self.last_wheel_stamp:.3f} s to {stamp:.3f} s "
+                                   f"(a restarted simulator or bag): encoders and odometry start over")
+            self.reset_encoder_side()
         counts = np.asarray(shaft_angle_to_counts(angles, self.params), dtype=np.int64)
         with self.lock:
             for i, count in enumerate(counts):
@@ -193,6 +216,12 @@ class BridgeNode(Node):
     def publish_motor_voltage(self, stamp) -> None:
         with self.lock:
             codes = self.registers.dac_output_codes()
+            brake = self.registers.brake_applied
+        if brake != self.brake_published:
+            # Before the voltage of the same period, so the sim steps that period braked.
+            self.pub_brake.publish(Bool(data=brake))
+            self.brake_published = brake
+            self.counters["brake_applications"] += int(brake)
         volts = self.dac.code_to_voltage(np.asarray(codes))
         self.pub_motor.publish(make_joint_state(stamp, "base_link", WHEEL_NAMES, effort=volts))
         self.answered_stamp = max(time_to_sec(stamp), self.answered_stamp or 0.0)
@@ -204,6 +233,7 @@ class BridgeNode(Node):
     def on_watchdog_tick(self) -> None:
         now = time.monotonic()
         dt, self.last_tick = now - self.last_tick, now
+        self.check_sim_silence(now)
         if not self.commands_seen or not self.waiting_for_command():
             return  # not armed before the first command: the sim's own start-up timeout covers that
         with self.lock:
@@ -214,8 +244,18 @@ class BridgeNode(Node):
             self.watchdog_tripped = True
             self.counters["watchdog_trips"] += 1
             self.get_logger().error(f"watchdog: no /wheel_cmd for {self.p['watchdog_timeout_ms']} ms: "
-                                    f"every DAC channel at 0 V")
+                                    f"every DAC channel at 0 V, brakes applied")
         self.publish_motor_voltage(self.last_wheel_msg_stamp)  # 0 V: the DACs are held at midscale
+
+    def check_sim_silence(self, now: float) -> None:
+        """Flag a simulator (the hardware) that stopped sending encoder periods; keep serving."""
+        if self.last_wheel_wall is None or self.sim_silent or now - self.last_wheel_wall <= self.p["sim_timeout_s"]:
+            return
+        self.sim_silent = True
+        self.counters["sim_timeouts"] += 1
+        with self.lock:
+            self.registers.set_fault(Fault.SIM_TIMEOUT)
+        self.get_logger().error(f"no /sim/wheel_states for {self.p['sim_timeout_s']:g} s: the simulator is silent")
 
     def publish_diagnostics(self) -> None:
         with self.lock:
@@ -225,7 +265,11 @@ class BridgeNode(Node):
         status.level = DiagnosticStatus.ERROR if Fault.WATCHDOG in faults else \
             DiagnosticStatus.WARN if faults else DiagnosticStatus.OK
         status.message = "watchdog tripped" if self.watchdog_tripped else (f"faults: {faults!r}" if faults else "ok")
-        values = {**self.counters, "fault_flags": int(faults), "rejected_register": rejected}
+        if self.sim_silent:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f"simulator silent for {time.monotonic() - self.last_wheel_wall:.1f} s; " + status.message
+        values = {**self.counters, "fault_flags": int(faults), "rejected_register": rejected,
+                  "sim_silent": self.sim_silent}
         values["frozen_encoders"] = np.flatnonzero(self.encoder_watch.frozen).tolist()
         if self.server is not None:
             values["tcp_address"] = f"{self.server.address[0]}:{self.server.address[1]}"

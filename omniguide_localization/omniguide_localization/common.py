@@ -8,17 +8,15 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point32, PoseWithCovarianceStamped
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import ChannelFloat32, PointCloud
 
 from omniguide_core.localization import calibrations_for, reader_rows, rssi_sigmas
 from omniguide_core.zigbee import LocalizationError, ReaderCalibration
 from omniguide_ros.convert import covariance_3x3_to_6x6, pose_to_msg
 from omniguide_ros.runtime import ConfigError
-from omniguide_ros.qos import RELIABLE
+from omniguide_ros.qos import LATCHED, RELIABLE
 
 # The initial pose is state, not a stream: a node that starts (or subscribes) late still gets it.
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 RSSI_TOPIC = "/zigbee/rssi"
 FIX_TOPIC = "/zigbee/pose"
@@ -28,6 +26,7 @@ ID_CHANNEL = "reader_id"
 
 # A position fix says nothing about the heading: its yaw variance in the 6x6 covariance [rad^2].
 UNKNOWN_VARIANCE = 1e6
+
 
 class Layout:
     """Reader positions (m, 3), their calibrations and per-reading RSSI sigmas, from parameters."""

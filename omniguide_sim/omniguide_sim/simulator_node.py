@@ -21,6 +21,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from omniguide_core.node_params import SIMULATOR
@@ -30,9 +31,10 @@ from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, check_stamp, fi
                                    make_joint_state, make_odometry, sec_to_time, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
-from omniguide_ros.qos import RELIABLE
+from omniguide_ros.qos import LATCHED, RELIABLE
 
 FINAL_ACK_TIMEOUT_S = 1.0
+FIRST_ANSWER_TIMEOUT_S = 30.0
 MAX_CATCH_UP_PERIODS = 5
 SCHEMA = SIMULATOR
 
@@ -45,7 +47,8 @@ class SimulatorNode(Node):
         self.p = p
         self.physics_steps_per_period = max(1, int(round(p["physics_rate_hz"] / p["control_rate_hz"])))
         self.period = self.physics_steps_per_period / p["physics_rate_hz"]
-        self.plant = PyBulletPlant(params, floor_mu=p["floor_mu"], physics_hz=p["physics_rate_hz"], gui=p["gui"])
+        self.plant = PyBulletPlant(params, floor_mu=p["floor_mu"], physics_hz=p["physics_rate_hz"], gui=p["gui"],
+                                   brake_torque=p["brake_torque_nm"])
         self.plant.reset(np.asarray(p["initial_pose"], dtype=float))
         self.bursts = _parse_bursts(p["slip_bursts"])
         self.voltage = np.zeros(4)
@@ -53,13 +56,15 @@ class SimulatorNode(Node):
         self.awaiting_since: float | None = None
         self.last_publish_wall = 0.0
         self.finished = False
-        self.counters = {"periods": 0, "missed_periods": 0, "resends": 0, "rejected_voltages": 0}
+        self.counters = {"periods": 0, "missed_periods": 0, "resends": 0, "rejected_voltages": 0,
+                         "brake_applications": 0}
 
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
         self.pub_wheels = self.create_publisher(JointState, "/sim/wheel_states", RELIABLE)
         self.pub_truth = self.create_publisher(Odometry, "/sim/ground_truth", RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/sim/motor_voltage", self.on_voltage, RELIABLE)
+        self.create_subscription(Bool, "/sim/wheel_brake", self.on_brake, LATCHED)
         self.started_wall = time.monotonic()
         self.start_requested = p["autostart"]
         self.create_service(Trigger, "~/start", self.on_start)
@@ -158,6 +163,12 @@ class SimulatorNode(Node):
             return  # an answer to an earlier period (a resend's duplicate): already applied
         self.advance(self.voltage)
 
+    def on_brake(self, msg: Bool) -> None:
+        if msg.data != self.plant.brake_applied:
+            self.counters["brake_applications"] += int(msg.data)
+            self.get_logger().warn("wheel brakes applied" if msg.data else "wheel brakes released")
+        self.plant.set_brake(msg.data)
+
     def lockstep_watch(self) -> None:
         if self.finished:
             return
@@ -167,10 +178,16 @@ class SimulatorNode(Node):
                 self.publish_period()
                 self.awaiting_since = now
             return
-        if now - self.awaiting_since >= self.p["lockstep_timeout_s"]:
+        timeout_s = self.p["lockstep_timeout_s"]
+        if self.period_index == 0:
+            # The first answer comes after the controller's own start-up work (its trajectory, the
+            # first law step): on a loaded machine that took > 2 s, and a 0 V first period would
+            # make the run differ from the same seed's unloaded run.
+            timeout_s = max(timeout_s, FIRST_ANSWER_TIMEOUT_S)
+        if now - self.awaiting_since >= timeout_s:
             self.counters["missed_periods"] += 1
             self.get_logger().warn(f"no motor voltage for t={self.sim_time:.3f} s within "
-                                   f"{self.p['lockstep_timeout_s']} s: applying 0 V", throttle_duration_sec=2.0)
+                                   f"{timeout_s:g} s: applying 0 V", throttle_duration_sec=2.0)
             self.advance(np.zeros(4))
         elif now - self.last_publish_wall >= self.p["lockstep_resend_s"]:
             self.counters["resends"] += 1
@@ -199,7 +216,8 @@ class SimulatorNode(Node):
         if self.counters["missed_periods"]:
             status.level = DiagnosticStatus.WARN
             status.message += f", {self.counters['missed_periods']} missed periods"
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in self.counters.items()]
+        values = {**self.counters, "brake_applied": self.plant.brake_applied}
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = sec_to_time(self.sim_time)
         self.pub_diag.publish(msg)

@@ -1,0 +1,227 @@
+"""Each node of the graph SIGKILLed mid-run: what the survivors do, and what a restart brings back.
+
+| killed | what must hold | test |
+|---|---|---|
+| controller | bridge watchdog: 0 V in ~100 ms, brakes, < 1 cm/s within 2 s | test/test_graph_faults.py::test_g_… |
+| simulator | bridge flags it (FAULT_FLAGS.SIM_TIMEOUT, /diagnostics ERROR), controller flags its feedback timeout, both keep running; a restarted simulator (time jumps back to 0) is followed: encoders and odometry start over, the loop closes again | test_a_… |
+| localizer (loose mode) | the EKF predicts only and says so; it is back to "ok" soon after a restarted localizer sends fixes again, its error bounded | test_b_… |
+| EKF | the controller stops driving on the stale pose: feedback timeout, 0 V, the watchdog's brakes, < 1 cm/s | test_b_… |
+
+Measured numbers are printed (pytest -s) with the prefix "[deaths]".
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import graph_helpers as gh  # noqa: E402
+
+pytestmark = [pytest.mark.ros]
+
+NODE_START_TIMEOUT_S = 90.0
+STOPPED_M_S = 0.01
+
+
+def report(line: str) -> None:
+    print(f"[deaths] {line}", flush=True)
+
+
+def _speed(msg) -> float:
+    from omniguide_ros.convert import odometry_to_state
+    _, _, velocity = odometry_to_state(msg)
+    return math.hypot(velocity[0], velocity[1])
+
+
+def _latest(probe, topic):
+    received = probe.received(topic)
+    return received[-1][1] if received else None
+
+
+def _sim_time(probe) -> float:
+    truth = _latest(probe, "/sim/ground_truth")
+    return gh.stamp_s(truth) if truth is not None else -1.0
+
+
+def _diag_status(probe, prefix: str, since_wall: float = 0.0):
+    """The latest DiagnosticStatus named ``prefix``… received after ``since_wall``."""
+    for wall, msg in reversed(probe.received("/diagnostics")):
+        if wall < since_wall:
+            break
+        for status in msg.status:
+            if status.name.startswith(prefix):
+                return status
+    return None
+
+
+def _start(probe, nodes, names):
+    probe.wait_for_nodes(names, NODE_START_TIMEOUT_S)
+    probe.wait_for_publishers("/clock", 1)
+    assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
+    probe.wait_for_subscribers("/wheel_cmd", 1)
+    probe.wait_for_publishers("/sim/motor_voltage", 1)
+    assert probe.call_trigger("/simulator/start").success
+
+
+def _call_until_answered(probe, service: str, attempts: int = 10) -> None:
+    """The dead server's endpoints linger in the graph (until their DDS lease ends): a request
+    sent before the new server is discovered goes nowhere, so ask again."""
+    for _ in range(attempts):
+        try:
+            assert probe.call_trigger(service, timeout_s=3.0).success
+            return
+        except AssertionError:   # wait_for's timeout
+            continue
+    raise AssertionError(f"{service} never answered")
+
+
+def _kill(nodes, name: str) -> float:
+    process = nodes.process(name)
+    os.kill(process.pid, signal.SIGKILL)
+    assert process.wait(timeout=5) == -signal.SIGKILL
+    return time.monotonic()
+
+
+# ------------------------------------------------------------------------------------------
+# a: the simulator dies, then comes back with its clock at 0
+# ------------------------------------------------------------------------------------------
+
+def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_followed(private_domain_env, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    params_file, params = gh.scenario_params_file(
+        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1"],
+        edits={"simulator": {"duration_s": 0.0}})
+    sim_timeout_s = params["bridge"]["sim_timeout_s"]
+    names = ["simulator", "bridge", "controller"]
+    with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
+            gh.Probe(domain, name="deaths_probe_a") as probe:
+        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        for topic, msg_type in (("/wheel_cmd", JointState), ("/odom", Odometry), ("/sim/ground_truth", Odometry),
+                                ("/diagnostics", DiagnosticArray)):
+            probe.record(topic, msg_type)
+        with gh.Nodes(tmp_path, params_file, env, names) as nodes:
+            _start(probe, nodes, names)
+            gh.wait_for(lambda: _sim_time(probe) >= 3.0, 30.0, "sim time 3 s")
+            killed_at = _kill(nodes, "simulator")
+            time_at_kill = _sim_time(probe)
+            # The survivors: flagged within sim_timeout_s (+ a diagnostics period), still running.
+            gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_fpga_bridge:", killed_at)) is not None
+                        and s.message.startswith("simulator silent"), sim_timeout_s + 5.0, "bridge flags the sim")
+            bridge_flagged_after = time.monotonic() - killed_at
+            gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", killed_at)) is not None
+                        and s.message.startswith("feedback timeout"), 5.0, "controller flags its feedback")
+            bridge_status = _diag_status(probe, "omniguide_fpga_bridge:", killed_at)
+            assert nodes.alive("bridge") and nodes.alive("controller")
+            # The simulator comes back (as the orchestrator's restart policy would start it).
+            restarted_at = time.monotonic()
+            nodes.graph.start_node(nodes.graph.nodes["simulator"])
+            gh.wait_for(lambda: nodes.log("simulator").count("simulator ready") == 2, NODE_START_TIMEOUT_S,
+                        "the new simulator")
+            _call_until_answered(probe, "/simulator/start")
+            gh.wait_for(lambda: any(w > restarted_at and gh.stamp_s(m) >= 3.0 for w, m in probe.received("/wheel_cmd")),
+                        60.0, "3 s of the restarted run answered")
+            nodes.assert_alive()
+            bridge_log, controller_log = nodes.log("bridge"), nodes.log("controller")
+    bridge_values = {kv.key: kv.value for kv in bridge_status.values}
+    assert bridge_status.level == DiagnosticStatus.ERROR and bridge_values["sim_silent"] == "True"
+    assert int(bridge_values["fault_flags"]) & 0x10, "FAULT_FLAGS.SIM_TIMEOUT latched"
+    assert "the simulator is silent" in bridge_log
+    assert "time jumped back" in bridge_log and "time jumped back" in controller_log
+    # After the restart: odometry started over at the new start pose and tracks the new truth.
+    truth = {gh.stamp_s(m): m for w, m in probe.received("/sim/ground_truth") if w > restarted_at}
+    odom = {gh.stamp_s(m): m for w, m in probe.received("/odom") if w > restarted_at}
+    common = sorted(set(truth) & set(odom))
+    from omniguide_ros.convert import odometry_to_state
+    gap = max(np.hypot(*(odometry_to_state(odom[t])[1][:2] - odometry_to_state(truth[t])[1][:2])) for t in common)
+    commands_after = [gh.stamp_s(m) for w, m in probe.received("/wheel_cmd") if w > restarted_at]
+    report(f"a simulator killed at sim {time_at_kill:.2f} s: bridge flagged it after {bridge_flagged_after:.1f} s "
+           f"(sim_timeout_s {sim_timeout_s:g}); restarted: {len(commands_after)} commands from sim "
+           f"{min(commands_after):.2f} s, odometry vs truth over {len(common)} periods: max {gap * 1000:.2f} mm")
+    assert bridge_flagged_after <= sim_timeout_s + 2.0
+    assert min(commands_after) < 0.05, "the restarted run is answered from its first periods"
+    assert len(common) > 250 and gap < 0.01
+
+
+# ------------------------------------------------------------------------------------------
+# b: the localizer dies and comes back, then the EKF dies
+# ------------------------------------------------------------------------------------------
+
+def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_stops_the_robot(
+        private_domain_env, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    start = [1.0, 4.0, 0.7853982]   # inside the thesis's readers' triangle
+    params_file, params = gh.scenario_params_file(
+        "experiment_line", tmp_path, [f"initial_pose={start}", "transient_s=1", "controller.feedback=fused"],
+        edits={"simulator": {"duration_s": 0.0},
+               "controller": {"wait_for_initial_pose": False},
+               "localizer": {"auto_initialize": False},
+               "ekf": {"mode": "loose", "require_initial_pose": False, "initial_pose_guess": start,
+                       "initial_std_guess": [0.05, 0.05, 0.02]}})
+    zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
+    names = ["simulator", "bridge", "controller", "zigbee_emulator", "localizer", "ekf"]
+    with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
+            gh.Probe(domain, name="deaths_probe_b") as probe:
+        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        for topic, msg_type in (("/wheel_cmd", JointState), ("/odometry/filtered", Odometry),
+                                ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
+            probe.record(topic, msg_type)
+        with gh.Nodes(tmp_path, params_file, env, names) as nodes:
+            _start(probe, nodes, names)
+            gh.wait_for(lambda: _sim_time(probe) >= 4.0, 60.0, "sim time 4 s")
+            _kill(nodes, "localizer")
+            killed_sim = _sim_time(probe)
+
+            def ekf_says(text: str) -> bool:
+                status = _diag_status(probe, "omniguide_localization: ekf")
+                return status is not None and status.message == text
+
+            gh.wait_for(lambda: ekf_says("predict-only (zigbee timeout)"), 60.0, "the EKF predicts only")
+            predict_only_sim = _sim_time(probe)
+            assert nodes.alive("ekf") and nodes.alive("controller")
+            nodes.graph.start_node(nodes.graph.nodes["localizer"])
+            restarted_sim = _sim_time(probe) if probe.received("/sim/ground_truth") else math.nan
+            gh.wait_for(lambda: _sim_time(probe) > restarted_sim + 1.0 and ekf_says("ok"), 90.0, "the EKF fuses again")
+            back_sim = _sim_time(probe)
+            # Now the EKF dies: the controller must not drive on its last pose.
+            ekf_killed_sim = _sim_time(probe)
+            ekf_killed_wall = _kill(nodes, "ekf")
+            gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", ekf_killed_wall)) is not None
+                        and s.message.startswith("feedback timeout"), 10.0, "the controller's feedback timeout")
+            gh.wait_for(lambda: _sim_time(probe) >= ekf_killed_sim + 2.5, 60.0, "2.5 s of sim after the EKF died")
+            assert nodes.alive("controller") and nodes.alive("bridge") and nodes.alive("simulator")
+            controller_log, bridge_log = nodes.log("controller"), nodes.log("bridge")
+    from omniguide_ros.convert import odometry_to_state
+    truth = {gh.stamp_s(m): odometry_to_state(m)[1] for _, m in probe.received("/sim/ground_truth")}
+    fused = {gh.stamp_s(m): odometry_to_state(m)[1] for _, m in probe.received("/odometry/filtered")}
+
+    def fused_error(t0: float, t1: float) -> float:
+        errors = [np.hypot(*(fused[t][:2] - truth[t][:2])) for t in fused if t0 <= t <= t1 and t in truth]
+        return float(np.max(errors)) if errors else math.nan
+
+    speeds = {gh.stamp_s(m): _speed(m) for _, m in probe.received("/sim/ground_truth")}
+    v_at_kill = speeds[min(speeds, key=lambda t: abs(t - ekf_killed_sim))]
+    stopped = [t for t in sorted(speeds) if t > ekf_killed_sim and speeds[t] < STOPPED_M_S]
+    stopped_after = stopped[0] - ekf_killed_sim if stopped else math.inf
+    report(f"b localizer killed at sim {killed_sim:.2f} s; EKF predict-only at {predict_only_sim:.2f} s "
+           f"(zigbee_timeout_s {zigbee_timeout_s:g}); localizer restarted at {restarted_sim:.2f} s, EKF ok at "
+           f"{back_sim:.2f} s; fused error max {fused_error(1.0, killed_sim) * 100:.1f} cm before, "
+           f"{fused_error(killed_sim, back_sim) * 100:.1f} cm while predicting, "
+           f"{fused_error(back_sim - 1.0, ekf_killed_sim) * 100:.1f} cm after")
+    report(f"b EKF killed at sim {ekf_killed_sim:.2f} s at {v_at_kill:.3f} m/s: below 1 cm/s {stopped_after:.2f} s "
+           f"(sim) later")
+    assert predict_only_sim - killed_sim <= zigbee_timeout_s + 3.0   # the timeout plus a fix window and a diagnostic period
+    assert fused_error(killed_sim, back_sim) < 0.5 and fused_error(back_sim - 1.0, ekf_killed_sim) < 0.5
+    assert "silent for more than" in controller_log and "brakes applied" in bridge_log
+    assert v_at_kill > 0.1 and stopped_after <= 2.0
+    assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= ekf_killed_sim + 2.0)
