@@ -93,6 +93,15 @@ def mean_std(values: Sequence[float], digits: int = 4) -> dict[str, float | int]
             "min": round(float(array.min()), digits), "max": round(float(array.max()), digits)}
 
 
+def slope(x: Sequence[float], y: Sequence[float]) -> float | None:
+    """Least-squares slope dy/dx of a straight line through the points; None for fewer than 3
+    points or no spread in x."""
+    xs, ys = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if xs.size < 3 or np.ptp(xs) == 0.0:
+        return None
+    return float(np.polyfit(xs, ys, 1)[0])
+
+
 def time_calls_us(call: Callable[[int], object], count: int, repeats: int) -> dict[str, float | int]:
     """Per-call time [us] of ``call(i)`` for i in range(count), each call timed on its own,
     ``repeats`` passes; percentiles over every call (the timer's own cost, ~0.1 us, included)."""
@@ -123,12 +132,15 @@ def batch_median_us(call: Callable[[int], object], count: int, repeats: int) -> 
 
 # ------------------------------------------------------------------------------ the document
 
-def arguments(description: str) -> argparse.Namespace:
+def arguments(description: str, extra: Callable[[argparse.ArgumentParser], None] | None = None) -> argparse.Namespace:
+    """--quick, --json, --budget-s, and what ``extra`` adds to the parser (a benchmark's own options)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--quick", action="store_true", help="a short version (bench --quick)")
     parser.add_argument("--json", help="write the JSON document here instead of printing it")
     parser.add_argument("--budget-s", type=float, default=None,
                         help="wall-time budget: runs that would not fit are skipped and reported as skipped")
+    if extra is not None:
+        extra(parser)
     return parser.parse_args()
 
 

@@ -8,7 +8,11 @@ start gate, the run's params file) plus what ``run_graph_scenario`` does not exp
   the stamp of the wheel state it answers, so latency = received(command k) - sent(wheel state k):
   from the sim's sample to the command arriving (at the probe, which subscribes to it exactly as
   the simulator does). Python callback scheduling in the probe does not enter;
-* CPU time per node process from /proc/<pid>/stat (utime + stime), sampled every 0.2 s.
+* CPU time per node process from /proc/<pid>/stat (utime + stime), sampled every 0.2 s (or
+  ``cpu_sample_s``);
+* optionally (``rss_sample_s``) the resident memory of every node process, VmRSS from
+  /proc/<pid>/status, with the simulated time of each sample;
+* optionally (``observe``) a benchmark's own probe, on the supervisor's node or on a ProbeNode beside it.
 
 No bag is recorded. Needs the workspace built and sourced (./omniguide bench does that).
 """
@@ -19,6 +23,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import yaml
 
@@ -28,6 +33,8 @@ from omniguide_core.scenario import load_scenario, scenario_to_dict
 
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 CPU_SAMPLE_S = 0.2
+RSS_SAMPLE_S = 10.0
+RSS_SETTLE_S = 60.0      # wall seconds after the start before the RSS a run starts from is taken
 PROBE_TOPICS = ("/sim/wheel_states", "/sim/motor_voltage")
 
 
@@ -51,12 +58,27 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
 
 
+def rss_mib(pid: int) -> float | None:
+    """Resident memory of a process (VmRSS) [MiB], None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0   # the kernel gives kB (KiB)
+    except OSError:
+        pass
+    return None
+
+
 @dataclass
-class CpuSampler:
-    """Samples CPU seconds of named processes until stopped."""
+class ProcessSampler:
+    """Samples ``read(pid)`` of named processes every ``interval_s`` of wall time until stopped:
+    (monotonic s, ``clock()`` (None without one), value) per sample."""
 
     pids: dict[str, int]
-    samples: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    read: Callable[[int], float | None]
+    interval_s: float
+    clock: Callable[[], float | None] | None = None
+    samples: dict[str, list[tuple[float, float | None, float]]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.samples = {name: [] for name in self.pids}
@@ -73,17 +95,25 @@ class CpuSampler:
     def _run(self) -> None:
         while not self._stop.is_set():
             now = time.monotonic()
+            clock = self.clock() if self.clock is not None else None
             for name, pid in self.pids.items():
-                value = cpu_seconds(pid)
+                value = self.read(pid)
                 if value is not None:
-                    self.samples[name].append((now, value))
-            self._stop.wait(CPU_SAMPLE_S)
+                    self.samples[name].append((now, clock, value))
+            self._stop.wait(self.interval_s)
+
+
+class CpuSampler(ProcessSampler):
+    """CPU seconds of named processes (utime + stime)."""
+
+    def __init__(self, pids: dict[str, int], interval_s: float = CPU_SAMPLE_S) -> None:
+        super().__init__(pids, cpu_seconds, interval_s)
 
     def usage(self, window: tuple[float, float]) -> dict[str, dict]:
         """CPU per process over the samples inside ``window`` (monotonic seconds)."""
         result = {}
         for name, samples in self.samples.items():
-            inside = [s for s in samples if window[0] <= s[0] <= window[1]]
+            inside = [(s[0], s[2]) for s in samples if window[0] <= s[0] <= window[1]]
             if len(inside) < 2:
                 result[name] = {"cpu_percent": None, "cpu_s": None}
                 continue
@@ -91,6 +121,69 @@ class CpuSampler:
             result[name] = {"cpu_percent": round(100.0 * (c1 - c0) / (t1 - t0), 1), "cpu_s": round(c1 - c0, 3),
                             "window_s": round(t1 - t0, 2)}
         return result
+
+
+class RssSampler(ProcessSampler):
+    """Resident memory [MiB] of named processes, with the simulated time (``clock``) of each sample."""
+
+    def __init__(self, pids: dict[str, int], clock: Callable[[], float | None] | None = None,
+                 interval_s: float = RSS_SAMPLE_S) -> None:
+        super().__init__(pids, rss_mib, interval_s, clock)
+
+    def figures(self, settled_after: float) -> dict[str, dict]:
+        """Per process: RSS at the first sample at or after ``settled_after`` (monotonic s: past
+        the imports and the first buffers), at the last one, the peak, and the least-squares growth
+        in MiB per hour of wall time and, with a clock, per simulated hour, over the samples from
+        ``settled_after`` on. With a clock, the samples after the one that first saw its last value
+        are left out: the run was over and the processes were shutting down (freeing memory)."""
+        result = {}
+        for name, samples in self.samples.items():
+            clocks = [s[1] for s in samples if s[1] is not None]
+            if clocks:
+                last = next(i for i, s in enumerate(samples) if s[1] == clocks[-1])
+                samples = samples[:last + 1]
+            settled = [s for s in samples if s[0] >= settled_after]
+            if not settled:
+                result[name] = {"samples": 0}
+                continue
+            walls, values = [s[0] for s in settled], [s[2] for s in settled]
+            timed = [s for s in settled if s[1] is not None]
+            per_wall_s = common.slope(walls, values)
+            per_sim_s = common.slope([s[1] for s in timed], [s[2] for s in timed]) if timed else None
+            result[name] = {"samples": len(settled), "start_mib": round(values[0], 1), "end_mib": round(values[-1], 1),
+                            "peak_mib": round(max(values), 1), "first_mib": round(samples[0][2], 1),
+                            "mib_per_wall_hour": None if per_wall_s is None else round(3600.0 * per_wall_s, 2) + 0.0,
+                            "mib_per_sim_hour": None if per_sim_s is None else round(3600.0 * per_sim_s, 2) + 0.0,
+                            "span_wall_s": round(walls[-1] - walls[0], 1)}
+        return result
+
+
+class ProbeNode:
+    """An rclpy node of its own in the supervisor's context, spun by a single-threaded executor in
+    a thread of its own: for a probe with many messages. The supervisor's multi-threaded executor
+    took ~540 us of CPU per message (raw JointState at 450/s on this 2-core machine), a
+    single-threaded one ~185 us. Callbacks run one at a time. ``close()`` before the supervisor's."""
+
+    def __init__(self, supervisor_node, name: str) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        context = supervisor_node.context
+        self.node = rclpy.create_node(name, context=context)
+        self._executor = SingleThreadedExecutor(context=context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self._executor.spin()
+        except Exception:  # shutdown races end the spin; nothing to report
+            pass
+
+    def close(self) -> None:
+        self._executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self._thread.join(timeout=2.0)
 
 
 class SimClock:
@@ -190,24 +283,37 @@ def loop_figures(probe: Probe, rate_hz: float, mode: str) -> dict:
 
 
 def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_limit_s: float,
-        probe: bool = True, log=print) -> dict:
-    """One run of the graph; returns loop figures (with ``probe``), CPU per node and wall times."""
+        probe: bool = True, log=print, cpu_sample_s: float = CPU_SAMPLE_S, rss_sample_s: float | None = None,
+        observe: Callable[[Any, dict], Any] | None = None) -> dict:
+    """One run of the graph; returns loop figures (with ``probe``), CPU per node and wall times.
+
+    ``rss_sample_s``: also the resident memory of every process (``rss``: RssSampler.figures,
+    settled 60 s after the start). ``observe(node, node_params)``: called with the supervisor's
+    rclpy node and the run's parameters before the graph starts; it returns a probe whose
+    ``results()`` (a JSON-ready dict, called after the run) goes into ``observed``, and whose
+    ``sim_time()``, if it has one, stamps the RSS samples, and whose ``close()``, if it has one,
+    is called after the graph has stopped and before the supervisor closes. The per-period loop
+    probe keeps every stamp: leave it off (``probe=False``) on long runs."""
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_name, overrides)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))
     params_file = out / "params.yaml"
-    orchestrate.write_params_file(params_file, orchestrate.build_run_params(scenario, scenario_file, mode))
+    node_params = orchestrate.build_run_params(scenario, scenario_file, mode)
+    if mode == "lockstep":
+        orchestrate.relax_watchdog_for_lockstep(node_params)
+    orchestrate.write_params_file(params_file, node_params)
     env, _domain_lock = orchestrate.private_ros_env()   # the lock holds the domain id for this run
     graph = orchestrate.Graph(out, params_file, env)
-    supervisor = orchestrate._start_gate_and_recorder(env, None, list(graph.nodes))
+    supervisor = orchestrate.start_gate_and_recorder(env, None, list(graph.nodes))
     the_probe = Probe(supervisor.node) if probe else None
+    observer = observe(supervisor.node, node_params) if observe is not None else None
     sim_clock = SimClock(supervisor.node)
-    sampler = None
+    sampler = rss = None
     began = time.monotonic()
     result: dict = {"scenario": scenario.name, "overrides": list(overrides), "mode": mode,
                     "rate_hz": scenario.controller_gains().rate_hz, "duration_s": scenario.duration_s,
-                    "domain_id": env["ROS_DOMAIN_ID"]}
+                    "sim_duration_s": node_params["simulator"]["duration_s"], "domain_id": env["ROS_DOMAIN_ID"]}
     try:
         graph.start()
         supervisor.wait_for_nodes(timeout=orchestrate.STARTUP_TIMEOUT_S, check=graph.handle_deaths)
@@ -217,9 +323,12 @@ def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_lim
                 raise TimeoutError("probe not matched to the loop's publishers")
             time.sleep(0.05)
         pids = {name: node.process.pid for name, node in graph.nodes.items()}
-        pids["orchestrator+probe" if probe else "orchestrator"] = os.getpid()
-        sampler = CpuSampler(pids)
+        pids["orchestrator+probe" if probe or observer is not None else "orchestrator"] = os.getpid()
+        sampler = CpuSampler(pids, cpu_sample_s)
         sampler.start()
+        if rss_sample_s is not None:
+            rss = RssSampler(pids, getattr(observer, "sim_time", None), rss_sample_s)
+            rss.start()
         result["startup_s"] = round(time.monotonic() - began, 2)
         run_began = time.monotonic()
         supervisor.start_simulation()
@@ -235,10 +344,13 @@ def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_lim
         result["run_wall_s"] = round(run_ended - run_began, 2)
         result["sim_exit_code"] = sim.process.poll()
     finally:
-        if sampler is not None:
-            sampler.stop()
+        for running in (sampler, rss):
+            if running is not None:
+                running.stop()
         supervisor.settle(0.3)
         graph.stop()
+        if hasattr(observer, "close"):
+            observer.close()
         supervisor.close()
     # the simulator waits start_delay_s before its first period: leave that out of the CPU window
     window = (run_began + 0.6, run_ended)
@@ -246,4 +358,8 @@ def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_lim
     result["real_time_factor"] = sim_clock.real_time_factor()
     if the_probe is not None:
         result["loop"] = loop_figures(the_probe, result["rate_hz"], mode)
+    if rss is not None:
+        result["rss"] = rss.figures(run_began + RSS_SETTLE_S)
+    if observer is not None:
+        result["observed"] = observer.results()
     return result

@@ -4,6 +4,10 @@ Each benchmark is its own process (``benchmarks/<name>.py --json OUT/<name>.json
 with a wall-time limit, so one that hangs cannot hold up the rest. RESULTS.md is generated
 from the JSON documents in OUT (every benchmark module renders its own section): a full run
 (not --quick) rewrites docs/RESULTS.md; a quick run writes OUT/RESULTS.md only.
+
+The default set (BENCHMARKS) stays under 20 minutes. Opt-in benchmarks (OPT_IN: hours of
+simulated time) run only when named, take ``--duration`` (simulated seconds), and get a
+wall-time limit that follows it; their JSON in OUT gets a section like any other.
 """
 from __future__ import annotations
 
@@ -27,13 +31,22 @@ BENCHMARKS = ("control_law", "physics", "localization", "loop", "cost", "accurac
 # gives fewer results rather than none.
 LIMIT_S = {"control_law": 30, "physics": 30, "localization": 90, "loop": 110, "cost": 180, "accuracy": 740}
 QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 30, "loop": 40, "cost": 30, "accuracy": 65}
+# Opt-in: run only when named. Each takes --duration S (default: its module's DEFAULT_DURATION_S,
+# QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
+# lockstep real-time factor of 0.5, a loaded machine) plus OPT_IN_STARTUP_S.
+OPT_IN = ("long_run",)
+OPT_IN_WALL_PER_SIM_S = 2.0
+OPT_IN_STARTUP_S = 300.0
 MANIFEST = "bench_run.json"
 
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("bench", help="run the benchmarks (benchmarks/) and regenerate RESULTS.md")
-    p.add_argument("names", nargs="*", metavar="name", help=f"benchmarks to run (default: all: {', '.join(BENCHMARKS)})")
+    p.add_argument("names", nargs="*", metavar="name",
+                   help=f"benchmarks to run (default: {', '.join(BENCHMARKS)}; opt-in, only when named: {', '.join(OPT_IN)})")
     p.add_argument("--quick", action="store_true", help="short versions (under 3 minutes in all)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help=f"simulated seconds for the opt-in benchmarks named ({', '.join(OPT_IN)})")
     p.add_argument("--out", help="where the JSON goes (default runs/bench, runs/bench-quick with --quick)")
     p.add_argument("--report-only", action="store_true", help="only regenerate RESULTS.md from the JSON in --out")
     p.set_defaults(func=run_bench)
@@ -45,26 +58,33 @@ def benchmarks_dir() -> Path:
 
 def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
     names = list(args.names) or list(BENCHMARKS)
-    unknown = [n for n in names if n not in BENCHMARKS]
+    unknown = [n for n in names if n not in BENCHMARKS + OPT_IN]
     if unknown:
-        raise ValueError(f"unknown benchmark(s) {', '.join(unknown)} (known: {', '.join(BENCHMARKS)})")
+        raise ValueError(f"unknown benchmark(s) {', '.join(unknown)} (known: {', '.join(BENCHMARKS + OPT_IN)})")
+    if args.duration is not None and not any(n in OPT_IN for n in names):
+        raise ValueError(f"--duration is for the opt-in benchmarks ({', '.join(OPT_IN)}); name one")
     out = Path(args.out) if args.out else repo_root() / "runs" / ("bench-quick" if args.quick else "bench")
     out.mkdir(parents=True, exist_ok=True)
     command = "./omniguide bench" + "".join(f" {n}" for n in args.names) + (" --quick" if args.quick else "") \
-        + (f" --out {args.out}" if args.out else "")
+        + (f" --duration {args.duration:g}" if args.duration is not None else "") + (f" --out {args.out}" if args.out else "")
     failures = 0
     if not args.report_only:
         manifest = _read_manifest(out)
         began = time.monotonic()
-        manifest.update({"command": command, "started": time.strftime("%Y-%m-%d %H:%M:%S %z"), "quick": args.quick})
+        run = {"command": command, "started": time.strftime("%Y-%m-%d %H:%M:%S %z"), "quick": args.quick}
         for name in names:
-            code, wall = run_one(name, out, args.quick)
+            code, wall = run_one(name, out, args.quick, args.duration if name in OPT_IN else None)
             manifest.setdefault("benchmarks", {})[name] = {"exit_code": code, "wall_s": round(wall, 1)}
             failures += code != 0
-        manifest["wall_s"] = round(time.monotonic() - began, 1)
-        manifest["names"] = names
+        run.update({"wall_s": round(time.monotonic() - began, 1), "names": names})
+        # A run of some benchmarks leaves the header's full run as it was and is listed after it.
+        if set(names) == set(BENCHMARKS):
+            manifest.update(run)
+            manifest.pop("partial_runs", None)
+        else:
+            manifest.setdefault("partial_runs", {})[" ".join(names)] = run
         (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        print(f"[bench] {len(names)} benchmark(s) in {manifest['wall_s']:.0f} s, {failures} failed", flush=True)
+        print(f"[bench] {len(names)} benchmark(s) in {run['wall_s']:.0f} s, {failures} failed", flush=True)
     target = out / "RESULTS.md" if args.quick else repo_root() / "docs" / "RESULTS.md"
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(render_results(out))
@@ -72,13 +92,23 @@ def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
     return 1 if failures else 0
 
 
-def run_one(name: str, out: Path, quick: bool) -> tuple[int, float]:
+def wall_limit_s(name: str, quick: bool, duration_s: float | None = None) -> float:
+    """The wall-time limit of one benchmark [s]; an opt-in one's follows its simulated duration."""
+    if name not in OPT_IN:
+        return (QUICK_LIMIT_S if quick else LIMIT_S)[name]
+    if duration_s is None:
+        module = _module(name)
+        duration_s = module.QUICK_DURATION_S if quick else module.DEFAULT_DURATION_S
+    return round(OPT_IN_WALL_PER_SIM_S * duration_s + OPT_IN_STARTUP_S)
+
+
+def run_one(name: str, out: Path, quick: bool, duration_s: float | None = None) -> tuple[int, float]:
     """Run benchmarks/<name>.py in its own process group; kill it past its wall-time limit."""
     script = benchmarks_dir() / f"{name}.py"
-    limit = (QUICK_LIMIT_S if quick else LIMIT_S)[name]
+    limit = wall_limit_s(name, quick, duration_s)
     budget = limit - max(5.0, 0.1 * limit)
     command = [sys.executable, str(script), "--json", str(out / f"{name}.json"), "--budget-s", f"{budget:g}"] \
-        + (["--quick"] if quick else [])
+        + (["--quick"] if quick else []) + (["--duration", f"{duration_s:g}"] if duration_s is not None else [])
     env = dict(os.environ)
     env.setdefault("MPLBACKEND", "Agg")
     print(f"[bench] {name} (limit {limit} s)", flush=True)
@@ -122,7 +152,7 @@ def _module(name: str) -> ModuleType:
 def render_results(out: Path) -> str:
     manifest = _read_manifest(out)
     documents = {}
-    for name in BENCHMARKS:
+    for name in BENCHMARKS + OPT_IN:
         path = out / f"{name}.json"
         if path.exists():
             documents[name] = json.loads(path.read_text())
@@ -135,7 +165,10 @@ def render_results(out: Path) -> str:
              f"Python {machine.get('python')}. The machine was shared with other test runs: the load average is "
              "given per benchmark; timings are medians.",
              f"- Date: {manifest.get('started', 'unknown')}; total wall time {manifest.get('wall_s', 'n/a')} s "
-             f"for {', '.join(manifest.get('names', documents))}.", ""]
+             f"for {', '.join(manifest.get('names', documents))}."]
+    for run in manifest.get("partial_runs", {}).values():
+        lines.append(f"- Later, `{run['command']}`: {run['started']}, {run['wall_s']} s.")
+    lines.append("")
     lines += ["## Summary", ""]
     for name, document in documents.items():
         quick = " (quick)" if document.get("quick") else ""

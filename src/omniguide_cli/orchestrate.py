@@ -197,6 +197,16 @@ def check_run_params(node_params: dict[str, dict[str, Any]]) -> None:
             raise ParameterError(f"run parameters of node '{name}': {exc}") from exc
 
 
+def relax_watchdog_for_lockstep(node_params: dict[str, dict[str, Any]]) -> None:
+    """Give the bridge's watchdog at least LOCKSTEP_WATCHDOG_TIMEOUT_MS (in place), for a lockstep run.
+
+    In lockstep simulated time waits for the slowest node, so a wall-clock stall of a loaded
+    machine (seen: > 100 ms at load average 10) is not a dead controller; the watchdog tripping
+    then would hand the sim a 0 V period and break determinism."""
+    bridge = node_params["bridge"]
+    bridge["watchdog_timeout_ms"] = max(int(bridge["watchdog_timeout_ms"]), LOCKSTEP_WATCHDOG_TIMEOUT_MS)
+
+
 def write_params_file(path: Path, node_params: dict[str, dict[str, Any]]) -> None:
     document = {name: {"ros__parameters": params} for name, params in node_params.items()}
     path.write_text(yaml.safe_dump(document, sort_keys=False))
@@ -318,8 +328,10 @@ class Graph:
             time.sleep(STOP_POLL_S)
 
 
-def _start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected_nodes: list[str]):
-    """An rclpy node in this process: waits for the graph, starts the sim, records the bag."""
+def start_gate_and_recorder(env: dict[str, str], bag_dir: Path | None, expected_nodes: list[str]):
+    """The supervisor.Supervisor of a run: an rclpy node in this process, on the run's domain
+    (``env`` from private_ros_env), that waits for ``expected_nodes``, starts the sim and records
+    the bag into ``bag_dir`` (None: no bag). Its ``node`` may host more subscriptions (probes)."""
     # rcl reads the discovery range from the environment; the domain id is passed explicitly.
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
@@ -355,11 +367,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     params_file = out / "params.yaml"
     node_params = build_run_params(scenario, scenario_file, mode)
     if mode == "lockstep":
-        # In lockstep simulated time waits for the slowest node, so a wall-clock stall of a loaded
-        # machine (seen: > 100 ms at load average 10) is not a dead controller; the watchdog
-        # tripping then would hand the sim a 0 V period and break determinism.
-        bridge = node_params["bridge"]
-        bridge["watchdog_timeout_ms"] = max(int(bridge["watchdog_timeout_ms"]), LOCKSTEP_WATCHDOG_TIMEOUT_MS)
+        relax_watchdog_for_lockstep(node_params)
     write_params_file(params_file, node_params)
     env, domain_lock = private_ros_env()
     bag_dir = out / "bag" if record_bag else None
@@ -369,7 +377,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     # Nodes a run does not use (localization without fused feedback) are not started at all.
     wanted = {name: exe for name, exe in NODE_EXECUTABLES.items() if node_params[name].get("enabled", True)}
     graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=wanted)
-    supervisor = _start_gate_and_recorder(env, bag_dir, list(graph.nodes))
+    supervisor = start_gate_and_recorder(env, bag_dir, list(graph.nodes))
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     interrupted = None
     began = time.monotonic()
