@@ -51,8 +51,8 @@ localizer:
     window_size: 5               # readings per reader averaged into one /zigbee/pose fix (2.9): 1 s at 5 Hz
     window_max_span_s: 2.0
     auto_initialize: true        # 2.3.3.5 at start; again on /localizer/initialize
-    init_samples: 25             # per reader and window (Step 1): 5 s at 5 Hz
-    init_move_distance_m: 1.5    # Step 5, forward in the body frame
+    init_samples: 50             # per reader and window (Step 1): 10 s at 5 Hz
+    init_move_distance_m: 2.5    # Step 5, forward in the body frame
     init_move_direction_rad: 0.0
     init_goal_lead_s: 0.3
     init_settle_s: 1.0

@@ -34,7 +34,7 @@ QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 30, "loop": 4
 # Opt-in: run only when named. Each takes --duration S (default: its module's DEFAULT_DURATION_S,
 # QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
 # lockstep real-time factor of 0.5, a loaded machine) plus OPT_IN_STARTUP_S.
-OPT_IN = ("long_run",)
+OPT_IN = ("long_run", "fused_graph")
 OPT_IN_WALL_PER_SIM_S = 2.0
 OPT_IN_STARTUP_S = 300.0
 MANIFEST = "bench_run.json"

@@ -13,12 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from omniguide_core.metrics import RunRecord, align_to, build_metrics, write_metrics_json
+from omniguide_core.metrics import RunRecord, align_to, build_metrics, initialization_errors, write_metrics_json
 from omniguide_core.plots import write_all_plots
 
 RUN_INFO_FILE = "omniguide_run.json"
 FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
 STATE_TOPIC = "/controller/state"
+FIX_TOPIC = "/zigbee/pose"
+INITIAL_POSE_TOPIC = "/localization/initial_pose"
 
 
 def _stamp(msg: Any) -> float:
@@ -72,12 +74,27 @@ def record_from_messages(topics: dict[str, list], feedback: str) -> RunRecord:
         raise ValueError("the bag lacks ground truth, reference or feedback poses")
     odom = aligned("/odom")
     fused = aligned("/odometry/filtered")
+    fixes: dict[str, np.ndarray] = {}
+    t_fix, fix_poses = _pose_series(topics.get(FIX_TOPIC, []))
+    if t_fix.size:
+        t_truth, truth_poses = _pose_series(topics["/sim/ground_truth"])
+        fixes = {"zigbee_fix_t": t_fix, "zigbee_fix_xy": fix_poses[:, :2],
+                 "zigbee_truth_xy": align_to(t_fix, t_truth, truth_poses)[:, :2]}
     return RunRecord(
         t=t, truth_pose=truth, reference_pose=reference, feedback_pose=feedback_pose,
         voltage=np.nan_to_num(voltage), saturated=state[:, names.index("saturated")] > 0.5,
         beta_hat=state[:, names.index("beta_hat")],
         odom_pose=odom,
-        fused_pose=fused)
+        fused_pose=fused, **fixes)
+
+
+def initialization_from_messages(topics: dict[str, list]) -> dict[str, float] | None:
+    """init_time_s, init_error_cm, init_heading_error_deg of the run's (last) initial pose, if any."""
+    t_init, poses = _pose_series(topics.get(INITIAL_POSE_TOPIC, []))
+    if not t_init.size:
+        return None
+    t_truth, truth_poses = _pose_series(topics["/sim/ground_truth"])
+    return initialization_errors(float(t_init[-1]), poses[-1], t_truth, truth_poses)
 
 
 def report_from_bag(bag_dir: Path, out: Path, scenario=None, run_info: dict | None = None) -> tuple[dict, list[Path]]:
@@ -89,8 +106,10 @@ def report_from_bag(bag_dir: Path, out: Path, scenario=None, run_info: dict | No
         (bag_dir / RUN_INFO_FILE).write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
     else:
         info = read_run_info(bag_dir)
-    record = record_from_bag(bag_dir, info)
-    return _write_outputs(record, info["scenario"], info["run"], out)
+    from .bag import read_messages
+    messages = read_messages(bag_dir, None)
+    record = record_from_messages(messages, _feedback_of(info))
+    return _write_outputs(record, info["scenario"], info["run"], out, initialization_from_messages(messages))
 
 
 def read_run_info(bag_dir: Path) -> dict:
@@ -105,11 +124,15 @@ def record_from_bag(bag_dir: Path, info: dict | None = None) -> RunRecord:
     """The RunRecord of a recorded run, on the feedback its scenario used."""
     from .bag import read_messages
     info = read_run_info(bag_dir) if info is None else info
-    feedback = info["scenario"].get("controller", {}).get("feedback", "odom")
-    return record_from_messages(read_messages(Path(bag_dir), None), feedback)
+    return record_from_messages(read_messages(Path(bag_dir), None), _feedback_of(info))
 
 
-def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path) -> tuple[dict, list[Path]]:
+def _feedback_of(info: dict) -> str:
+    return info["scenario"].get("controller", {}).get("feedback", "odom")
+
+
+def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path,
+                   initialization: dict[str, float] | None = None) -> tuple[dict, list[Path]]:
     from omniguide_core.params import RobotParams
     from omniguide_core.runner import scenario_info as describe
     from omniguide_core.scenario import scenario_from_dict
@@ -118,7 +141,7 @@ def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path) -> tuple[d
     true_params = scenario.robot_params_true(nominal)
     scenario_info = describe(scenario, nominal)
     run_info = {"wall_s": float(run.get("wall_s", 0.0)) or 1e-9, "mode": run.get("mode", "lockstep")}
-    metrics = build_metrics(record, scenario_info, run_info)
+    metrics = build_metrics(record, scenario_info, run_info, localization_init=initialization)
     out.mkdir(parents=True, exist_ok=True)
     write_metrics_json(out / "metrics.json", metrics)
     files = write_all_plots(record, out, scenario.name, transient_s=scenario.transient_s,

@@ -460,6 +460,18 @@ def normalized_estimation_error_squared(error: np.ndarray, cov: np.ndarray) -> n
     return np.einsum("ni,ni->n", error, solved)
 
 
+def initialization_errors(t_init: float, pose_init: Any, t_truth: Any, truth_pose: Any) -> dict[str, float]:
+    """The pose initialization (2.3.3.5) against ground truth: when it took effect (seconds from the
+    first truth sample) and its position [cm] and heading [deg] errors against the truth then."""
+    truth_then = align_to([t_init], t_truth, truth_pose)[0]
+    if not np.all(np.isfinite(truth_then)):
+        raise MetricsError(f"no ground truth at or before the initial pose's stamp {t_init}")
+    error = pose_error(np.asarray(pose_init, dtype=float)[None, :], truth_then[None, :])[0]
+    return {"init_time_s": float(t_init - np.min(np.asarray(t_truth, dtype=float))),
+            "init_error_cm": float(math.hypot(error[0], error[1]) * REPORT_CM_PER_M),
+            "init_heading_error_deg": float(abs(math.degrees(error[2])))}
+
+
 def localization_metrics(record: RunRecord, init: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Estimate errors against ground truth over the whole run (rows with estimates only).
 

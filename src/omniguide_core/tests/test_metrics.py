@@ -306,3 +306,19 @@ def test_plots_write_non_empty_png_files(tmp_path):
     assert [f.name for f in plain] == ["trajectory.png", "errors.png", "beta_hat.png", "voltages.png"]
     for f in plain:
         _assert_png(f)
+
+
+def test_initialization_errors_are_against_the_truth_at_the_initial_pose_stamp():
+    from omniguide_core.metrics import initialization_errors
+    t_truth = np.arange(0.0, 50.0, 0.01) + 2.0                     # the run's truth starts at 2 s
+    truth = np.column_stack([0.1 * t_truth, np.zeros_like(t_truth), np.full_like(t_truth, 3.1)])
+    at = 40.005                                                   # between two truth samples: the one before holds
+    held = truth[np.searchsorted(t_truth, at, side="right") - 1]
+    pose = held + np.array([0.3, 0.4, 0.1])
+    pose[2] = (pose[2] + np.pi) % (2 * np.pi) - np.pi             # wraps across +-pi: still 0.1 rad
+    errors = initialization_errors(at, pose, t_truth, truth)
+    assert errors["init_time_s"] == pytest.approx(38.005)
+    assert errors["init_error_cm"] == pytest.approx(50.0)
+    assert errors["init_heading_error_deg"] == pytest.approx(np.degrees(0.1))
+    with pytest.raises(MetricsError):
+        initialization_errors(1.0, pose, t_truth, truth)          # before any truth
