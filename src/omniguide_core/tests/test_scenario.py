@@ -62,11 +62,15 @@ def test_thesis_simulations_run_in_model_mode_on_truth(name, loaded):
     assert controller.k == (278.57, 148.5, 37.5) and controller.kp == (1.43, 1.5, 2.5)
 
 
+# The thesis's experiments (3.5.7) ran on dead reckoning from a known start; the tour robot finds itself.
+REAL_RUN_FEEDBACK = {"experiment_line": "odom", "experiment_via_points": "odom", "museum_tour": "fused"}
+
+
 @pytest.mark.parametrize("name", REAL_RUNS)
-def test_experiments_and_tour_run_with_limits_on_odometry(name, loaded):
+def test_experiments_and_tour_run_with_limits_on_their_feedback(name, loaded):
     controller = loaded[name].controller
     assert controller.saturation is True and controller.voltage_limit == 24.0
-    assert controller.feedback == "odom"
+    assert controller.feedback == REAL_RUN_FEEDBACK[name]
     assert controller.type == "adaptive" and controller.rate_hz == 100.0
     np.testing.assert_allclose(loaded[name].zigbee.readers, READERS_M)
 
