@@ -60,6 +60,9 @@ FILTER_CONFIG = PoseFilterConfig(wheel_noise_floor=float(EKF["wheel_noise_floor"
                                  process_noise_floor=tuple(float(v) for v in EKF["process_noise_floor"]),
                                  gate_sigma=float(EKF["gate_sigma"]), zigbee_timeout=float(EKF["zigbee_timeout_s"]))
 SHADOWING_DB = (2.0, 4.0, 6.0)
+# Static fixes also below 2 dB: where the thesis's LS fix first exceeds its 30 cm claim.
+STATIC_SHADOWING_DB = (0.5, 1.0, 1.5, 2.0, 4.0, 6.0)
+THESIS_STATIC_BOUND_CM = 30.0
 FIG_2_9 = {  # true position [m] -> the thesis's estimate [m] (2.3.3.6)
     (0.175, 2.40): (0.0, 2.268), (0.70, 3.00): (0.473, 3.133), (1.25, 3.25): (1.102, 3.492)}
 READINGS_PER_FIX = 20
@@ -237,8 +240,9 @@ def main() -> None:
     static_trials = 20 if args.quick else 200
     moving_seeds = 1 if args.quick else 6
     t, truth, dt = via_points_truth()
-    static_jobs = [(np.array(p), s, 1000 * j + k) for j, p in enumerate(FIG_2_9) for s in SHADOWING_DB
-                   for k in range(static_trials)]
+    # The sweep below 2 dB only locates the 30 cm crossing: fewer trials there keep the benchmark in its budget.
+    static_jobs = [(np.array(p), s, 1000 * j + k) for j, p in enumerate(FIG_2_9) for s in STATIC_SHADOWING_DB
+                   for k in range(static_trials if s in SHADOWING_DB else static_trials * 3 // 10)]
     moving_jobs = [(t, truth, dt, s, 100 + k) for s in SHADOWING_DB for k in range(moving_seeds)]
     workers = max(1, min(2, len(os.sched_getaffinity(0))))
     deadline = common.Deadline(args.budget_s)
@@ -251,8 +255,9 @@ def main() -> None:
         moving = common.collect_until(pool.imap(moving_trial, moving_jobs, chunksize=1), deadline)
         pool.terminate()
     static_table = {}
+    first_over_bound = {}
     for (truth_xy, thesis_xy) in FIG_2_9.items():
-        for s in SHADOWING_DB:
+        for s in STATIC_SHADOWING_DB:
             rows = [r for r in static if tuple(r["truth"]) == truth_xy and r["shadowing_db"] == s]
             entry = {}
             for pipeline in ("thesis_ls", "ekf_loose", "ekf_tight"):
@@ -261,6 +266,9 @@ def main() -> None:
                 entry[pipeline]["failed"] = len(rows) - len(values)
             entry["thesis_reported_cm"] = round(100 * float(np.hypot(*(np.array(thesis_xy) - truth_xy))), 1)
             static_table[f"{truth_xy[0]:g},{truth_xy[1]:g} @ {s:g} dB"] = entry
+            position = f"{truth_xy[0]:g},{truth_xy[1]:g}"
+            if position not in first_over_bound and entry["thesis_ls"].get("p50", 0.0) > THESIS_STATIC_BOUND_CM:
+                first_over_bound[position] = s
     moving_table = {}
     for s in SHADOWING_DB:
         rows = [r for r in moving if r["shadowing_db"] == s]
@@ -275,7 +283,8 @@ def main() -> None:
                "static_trials": static_trials, "moving_seeds": moving_seeds, "route_s": float(t[-1]),
                "static_done": len(static), "static_planned": len(static_jobs), "moving_done": len(moving),
                "moving_planned": len(moving_jobs),
-               "workers": workers, "static": static_table, "moving": moving_table}
+               "workers": workers, "static": static_table, "moving": moving_table,
+               "static_first_over_30cm_db": first_over_bound}
     four = static_table["0.7,3 @ 4 dB"]
     mov = moving_table.get("4 dB") or next(iter(moving_table.values()), None)
     summary = (f"static (0.70, 3.00) m at 4 dB: median error thesis LS {four['thesis_ls'].get('p50', float('nan')):.0f} cm, "
@@ -347,14 +356,18 @@ def _verdict(r: dict) -> str:
     if not static:
         return "Reading: " + "; ".join(parts) + "."
     closest = min(static.items(), key=lambda item: abs(item[1]["thesis_ls"]["p50"] - item[1]["thesis_reported_cm"]))
-    ratios = [e["thesis_ls"]["p50"] / e["thesis_reported_cm"] for k, e in static.items() if not k.endswith(" 2 dB")] \
-        or [float("nan")]
+    ratios = [e["thesis_ls"]["p50"] / e["thesis_reported_cm"] for k, e in static.items()
+              if k.endswith((" 4 dB", " 6 dB"))] or [float("nan")]
+    first = r.get("static_first_over_30cm_db", {})
+    first_note = (" The LS median first exceeds the thesis's 30 cm at " +
+                  ", ".join(f"{db:g} dB at {pos}" for pos, db in first.items()) + " (of "
+                  + ", ".join(f"{db:g}" for db in STATIC_SHADOWING_DB) + " dB)." if first else "")
     moving_note = (" Over this 60 s, 7.8 m route the simulated odometry (1.5 % wheel scale errors) drifts less than "
                    "the fused ZigBee error: fusion can only pay off on longer runs or with slip, and the filters trust "
                    "the fixes more than this odometry deserves." if all_worse else "")
     return ("Reading: " + "; ".join(parts) + "." + moving_note + f" {static_note}. Closest to the thesis's reported static errors (22-28 cm): {closest[0]}, "
             f"LS median {closest[1]['thesis_ls']['p50']:.0f} cm; at 4 and 6 dB the LS median is "
-            f"{min(ratios):.1f}-{max(ratios):.1f}x the thesis's single experiment.")
+            f"{min(ratios):.1f}-{max(ratios):.1f}x the thesis's single experiment." + first_note)
 
 
 def behind(document: dict) -> list[str]:
