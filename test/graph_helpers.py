@@ -320,6 +320,12 @@ def stamp_s(msg: Any) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
+def sim_time(probe: "Probe") -> float:
+    """The stamp of the latest /sim/ground_truth the probe recorded (-1 before the first)."""
+    truth = probe.received("/sim/ground_truth")
+    return stamp_s(truth[-1][1]) if truth else -1.0
+
+
 def diagnostic_values(messages: list[tuple[float, Any]], name_prefix: str) -> dict[str, str]:
     """The key/values of the latest DiagnosticStatus whose name starts with ``name_prefix``."""
     for _, msg in reversed(messages):

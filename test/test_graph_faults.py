@@ -296,11 +296,7 @@ def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_wi
             probe.wait_for_publishers("/sim/motor_voltage", 1)
             assert probe.call_trigger("/simulator/start").success
 
-            def sim_time() -> float:
-                truth = probe.received("/sim/ground_truth")
-                return gh.stamp_s(truth[-1][1]) if truth else -1.0
-
-            gh.wait_for(lambda: sim_time() >= KILL_AT_SIM_S, 30.0, f"sim time {KILL_AT_SIM_S} s")
+            gh.wait_for(lambda: gh.sim_time(probe) >= KILL_AT_SIM_S, 30.0, f"sim time {KILL_AT_SIM_S} s")
             killed_at = time.monotonic()
             os.kill(nodes.process("controller").pid, signal.SIGKILL)
             assert nodes.process("controller").wait(timeout=5) == -signal.SIGKILL
@@ -308,7 +304,7 @@ def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_wi
                                     probe.received("/sim/motor_voltage") if w > killed_at), 5.0, "0 V")
             tripped_stamp = next(gh.stamp_s(m) for w, m in probe.received("/sim/motor_voltage")
                                  if w > killed_at and np.all(np.asarray(m.effort) == 0.0))
-            gh.wait_for(lambda: sim_time() >= tripped_stamp + STOP_WITHIN_S + 0.1, 30.0, "the stop")
+            gh.wait_for(lambda: gh.sim_time(probe) >= tripped_stamp + STOP_WITHIN_S + 0.1, 30.0, "the stop")
             assert nodes.alive("simulator") and nodes.alive("bridge")
             bridge_log = nodes.log("bridge")
             sim_log = nodes.log("simulator")

@@ -40,16 +40,6 @@ def _speed(msg) -> float:
     return math.hypot(velocity[0], velocity[1])
 
 
-def _latest(probe, topic):
-    received = probe.received(topic)
-    return received[-1][1] if received else None
-
-
-def _sim_time(probe) -> float:
-    truth = _latest(probe, "/sim/ground_truth")
-    return gh.stamp_s(truth) if truth is not None else -1.0
-
-
 def _diag_status(probe, prefix: str, since_wall: float = 0.0):
     """The latest DiagnosticStatus named ``prefix``… received after ``since_wall``."""
     for wall, msg in reversed(probe.received("/diagnostics")):
@@ -110,9 +100,9 @@ def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_fol
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             _start(probe, nodes, names)
-            gh.wait_for(lambda: _sim_time(probe) >= 3.0, 30.0, "sim time 3 s")
+            gh.wait_for(lambda: gh.sim_time(probe) >= 3.0, 30.0, "sim time 3 s")
             killed_at = _kill(nodes, "simulator")
-            time_at_kill = _sim_time(probe)
+            time_at_kill = gh.sim_time(probe)
             # The survivors: flagged within sim_timeout_s (+ a diagnostics period), still running.
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_fpga_bridge:", killed_at)) is not None
                         and s.message.startswith("simulator silent"), sim_timeout_s + 5.0, "bridge flags the sim")
@@ -178,27 +168,27 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             _start(probe, nodes, names)
-            gh.wait_for(lambda: _sim_time(probe) >= 4.0, 60.0, "sim time 4 s")
+            gh.wait_for(lambda: gh.sim_time(probe) >= 4.0, 60.0, "sim time 4 s")
             _kill(nodes, "localizer")
-            killed_sim = _sim_time(probe)
+            killed_sim = gh.sim_time(probe)
 
             def ekf_says(text: str) -> bool:
                 status = _diag_status(probe, "omniguide_localization: ekf")
                 return status is not None and status.message == text
 
             gh.wait_for(lambda: ekf_says("predict-only (zigbee timeout)"), 60.0, "the EKF predicts only")
-            predict_only_sim = _sim_time(probe)
+            predict_only_sim = gh.sim_time(probe)
             assert nodes.alive("ekf") and nodes.alive("controller")
             nodes.graph.start_node(nodes.graph.nodes["localizer"])
-            restarted_sim = _sim_time(probe) if probe.received("/sim/ground_truth") else math.nan
-            gh.wait_for(lambda: _sim_time(probe) > restarted_sim + 1.0 and ekf_says("ok"), 90.0, "the EKF fuses again")
-            back_sim = _sim_time(probe)
+            restarted_sim = gh.sim_time(probe) if probe.received("/sim/ground_truth") else math.nan
+            gh.wait_for(lambda: gh.sim_time(probe) > restarted_sim + 1.0 and ekf_says("ok"), 90.0, "the EKF fuses again")
+            back_sim = gh.sim_time(probe)
             # Now the EKF dies: the controller must not drive on its last pose.
-            ekf_killed_sim = _sim_time(probe)
+            ekf_killed_sim = gh.sim_time(probe)
             ekf_killed_wall = _kill(nodes, "ekf")
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", ekf_killed_wall)) is not None
                         and s.message.startswith("feedback timeout"), 10.0, "the controller's feedback timeout")
-            gh.wait_for(lambda: _sim_time(probe) >= ekf_killed_sim + 2.5, 60.0, "2.5 s of sim after the EKF died")
+            gh.wait_for(lambda: gh.sim_time(probe) >= ekf_killed_sim + 2.5, 60.0, "2.5 s of sim after the EKF died")
             assert nodes.alive("controller") and nodes.alive("bridge") and nodes.alive("simulator")
             controller_log, bridge_log = nodes.log("controller"), nodes.log("bridge")
     from omniguide_ros.convert import odometry_to_state

@@ -90,11 +90,7 @@ def test_dropped_delayed_and_reordered_wheel_states_leave_the_ekf_running_and_bo
                 probe.wait_for_subscribers("/wheel_cmd", 1)
                 assert probe.call_trigger("/simulator/start").success
 
-                def sim_time() -> float:
-                    truth = probe.received("/sim/ground_truth")
-                    return gh.stamp_s(truth[-1][1]) if truth else -1.0
-
-                gh.wait_for(lambda: sim_time() >= SIM_S, 120.0, f"{SIM_S:g} s of sim")
+                gh.wait_for(lambda: gh.sim_time(probe) >= SIM_S, 120.0, f"{SIM_S:g} s of sim")
                 gh.wait_for(lambda: gh.diagnostic_values(probe.received("/diagnostics"), "omniguide_localization: ekf")
                             .get("periods", "0") != "0", 5.0, "the EKF's diagnostics")
                 nodes.assert_alive()
