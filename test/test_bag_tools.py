@@ -311,3 +311,21 @@ def test_record_refuses_an_existing_directory(tmp_path, rclpy_context):
 def test_recover_refuses_a_directory_without_storage_file(tmp_path):
     with pytest.raises(bag.BagError, match="no .mcap or .db3"):
         bag.recover_bag(tmp_path)
+
+
+def test_recorder_reports_a_topic_matched_only_once_its_publisher_is(tmp_path, rclpy_context, ros_tools):
+    """The run's start gate waits on matched(): a subscribed but unmatched topic would lose the
+    run's first messages."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    node = rclpy.create_node("test_match", context=rclpy_context)
+    recorder = bag.BagRecorder(node, tmp_path / "matched", ["/match_probe"])
+    try:
+        assert recorder.matched() == set() and recorder.missing == ["/match_probe"]
+        publisher = node.create_publisher(JointState, "/match_probe", 10)
+        with ros_tools.spinning(node):
+            ros_tools.wait_for(lambda: recorder.matched() == {"/match_probe"}, 10.0, "the recorder's match")
+        assert recorder.missing == [] and publisher.get_subscription_count() == 1
+    finally:
+        recorder.stop()
+        node.destroy_node()

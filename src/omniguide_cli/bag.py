@@ -166,7 +166,7 @@ class BagRecorder:
         self._writer.open()
         self._connections: dict[str, object] = {}
         self._types: dict[str, str] = {}
-        self._subscriptions: list = []
+        self._subscriptions: dict[str, object] = {}
         self._counts: dict[str, int] = {}
         self._skipped: dict[str, str] = {}
         self._held: list[tuple[object, str, bytes]] = []
@@ -200,6 +200,13 @@ class BagRecorder:
         if self._wanted is None:
             return []
         return sorted(self._wanted - set(self._types) - set(self._skipped))
+
+    def matched(self) -> set[str]:
+        """Topics whose subscription has matched at least one publisher. A subscription exists as
+        soon as discovery names the topic, but until it has matched, the publisher's messages
+        (volatile durability) are not delivered to it: a run started in between loses its first
+        periods from the bag."""
+        return {t for t, sub in list(self._subscriptions.items()) if sub.get_publisher_count() > 0}
 
     # -- discovery ----------------------------------------------------------------------------
     def _wants(self, topic: str) -> bool:
@@ -245,9 +252,9 @@ class BagRecorder:
             self._connections[topic] = connection
             self._types[topic] = msgtype
             self._counts[topic] = 0
-        self._subscriptions.append(self._node.create_subscription(
+        self._subscriptions[topic] = self._node.create_subscription(
             cls, topic, lambda data, c=connection, t=topic: self._on_message(c, t, data), qos,
-            raw=True))
+            raw=True)
         return True
 
     # -- writing ------------------------------------------------------------------------------
@@ -292,7 +299,7 @@ class BagRecorder:
         # After a signal the context is already shut down and destroy_* may raise: the bag is
         # finalized by then, so these are best effort.
         handles = [(self._node.destroy_timer, t) for t in self._timers]
-        handles += [(self._node.destroy_subscription, s) for s in self._subscriptions]
+        handles += [(self._node.destroy_subscription, s) for s in self._subscriptions.values()]
         for destroy, handle in handles:
             try:
                 destroy(handle)

@@ -1,7 +1,7 @@
 """The orchestrator's own rclpy node: the start gate and the bag recorder of a run.
 
-It waits until every node of the graph is visible and the recorder has subscribed to every
-topic the nodes offer, then calls the simulator's ~/start service, so the bag holds the run
+It waits until every node of the graph is visible and the recorder's subscription to every
+loop topic has matched its publisher, then calls the simulator's ~/start service, so the bag holds the run
 from its first period.
 """
 from __future__ import annotations
@@ -21,6 +21,10 @@ LOOP_TOPICS = ["/clock", "/sim/wheel_states", "/sim/ground_truth", "/sim/motor_v
 
 
 HOUSEKEEPING_TOPICS = frozenset({"/diagnostics", "/rosout", "/parameter_events"})
+# The recorder sees its own side of a match only; the publisher's side (it must have the
+# recorder's reader before it sends, the topics being volatile) completes in the publisher's
+# process a moment later. Without this margin a loaded machine lost a run's first 14 periods.
+MATCH_MARGIN_S = 0.5
 
 
 class Supervisor:
@@ -51,8 +55,8 @@ class Supervisor:
         names = set(self.node.get_node_names())
         missing = [n for n in self.expected_nodes if n not in names]
         if self.recorder is not None:
-            recorded = set(self.recorder.recording)
-            missing += [t for t in self.expected_topics if t not in recorded]
+            matched = self.recorder.matched()
+            missing += [t for t in self.expected_topics if t not in matched]
         return missing
 
     def wait_for_nodes(self, timeout: float, check: Callable[[], None]) -> None:
@@ -62,6 +66,8 @@ class Supervisor:
             check()
             missing = self.missing()
             if not missing and client.service_is_ready():
+                if self.recorder is not None:
+                    time.sleep(MATCH_MARGIN_S)
                 break
             if time.monotonic() > deadline:
                 raise TimeoutError(f"graph not up after {timeout:.0f} s; still missing: {', '.join(missing) or '/simulator/start'}")
