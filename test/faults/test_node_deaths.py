@@ -88,7 +88,8 @@ def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_fol
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
     params_file, params = gh.scenario_params_file(
-        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1"],
+        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1",
+                                     "controller.feedback=odom"],   # no EKF in this graph
         edits={"simulator": {"duration_s": 0.0}})
     sim_timeout_s = params["bridge"]["sim_timeout_s"]
     names = ["simulator", "bridge", "controller"]
