@@ -40,9 +40,9 @@ from omniguide_core.localization import CorrectionSmoother, LaggedPoseFilter, bo
 from omniguide_core.node_params import EKF
 from omniguide_core.params import RobotParams
 from omniguide_core.zigbee import LocalizationError
-from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, RejectedMessage, bounded_vector, check_stamp,
-                                   checked_covariance, checked_map_pose, clock_now_s, make_odometry, sec_to_time,
-                                   time_to_sec)
+from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, MAX_STAMP_LEAD_S, RejectedMessage, bounded_vector,
+                                   check_stamp, checked_covariance, checked_map_pose, clock_now_s, make_odometry,
+                                   sec_to_time, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
@@ -113,11 +113,8 @@ class EkfNode(Node):
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
         stamp = time_to_sec(msg.header.stamp)
-        try:   # a period far ahead would make every later one late: the estimate would stop there
-            check_stamp(stamp, clock_now_s(self))
-        except RejectedMessage as exc:
-            add_counts(self.rejected, {"wheel_states_stamp": 1})
-            self.get_logger().warn(f"rejected /wheel_states: {exc}", throttle_duration_sec=1.0)
+        # a period far ahead would make every later one late: the estimate would stop there
+        if self._refuse_bad_stamp(stamp, "/wheel_states", "wheel_states_stamp"):
             return
         if self.last_stamp is not None and stamp <= self.last_stamp:
             if stamp == self.last_stamp and self.last_output is not None:
@@ -154,6 +151,17 @@ class EkfNode(Node):
                 self.get_logger().warn(f"t={stamp:.2f} s: {mode}")
             self.publish_diagnostics()
 
+    def _refuse_bad_stamp(self, stamp: float, topic: str, counter: str,
+                          max_lead_s: float = MAX_STAMP_LEAD_S) -> bool:
+        """True (counted as rejected_<counter>, warned) when check_stamp refuses ``stamp``."""
+        try:
+            check_stamp(stamp, clock_now_s(self), max_lead_s)
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {counter: 1})
+            self.get_logger().warn(f"rejected {topic}: {exc}", throttle_duration_sec=1.0)
+            return True
+        return False
+
     # -- measurements -------------------------------------------------------------------------
     def on_fix(self, msg: PoseWithCovarianceStamped) -> None:
         stamp = time_to_sec(msg.header.stamp)
@@ -166,11 +174,8 @@ class EkfNode(Node):
             add_counts(self.rejected, {"fix_invalid": 1})
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
-        try:   # a fix far ahead would wait for its period, never fused
-            check_stamp(stamp, clock_now_s(self))
-        except RejectedMessage as exc:
-            add_counts(self.rejected, {"fix_stamp": 1})
-            self.get_logger().warn(f"rejected /zigbee/pose: {exc}", throttle_duration_sec=1.0)
+        # a fix far ahead would wait for its period, never fused
+        if self._refuse_bad_stamp(stamp, FIX_TOPIC, "fix_stamp"):
             return
         if not self.initialized:
             self.counters["measurements_before_init"] += 1
@@ -179,11 +184,8 @@ class EkfNode(Node):
 
     def on_rssi(self, msg: PointCloud) -> None:
         stamp = time_to_sec(msg.header.stamp)
-        try:   # a reading far ahead would wait for its period, never fused
-            check_stamp(stamp, clock_now_s(self))
-        except RejectedMessage as exc:
-            add_counts(self.rejected, {"rssi_stamp": 1})
-            self.get_logger().warn(f"rejected /zigbee/rssi: {exc}", throttle_duration_sec=1.0)
+        # a reading far ahead would wait for its period, never fused
+        if self._refuse_bad_stamp(stamp, RSSI_TOPIC, "rssi_stamp"):
             return
         readings, rejected = parse_rssi_cloud(msg, self.layout)
         if rejected:
@@ -215,11 +217,9 @@ class EkfNode(Node):
         initial = self.initial_pose_from(msg, "initial_pose")
         if initial is None:
             return
-        try:   # the reset happens at its stamp: one far ahead would discard every measurement until then
-            stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self), MAX_SCHEDULE_LEAD_S)
-        except RejectedMessage as exc:
-            add_counts(self.rejected, {"initial_pose_stamp": 1})
-            self.get_logger().warn(f"rejected /localization/initial_pose: {exc}", throttle_duration_sec=1.0)
+        stamp = time_to_sec(msg.header.stamp)
+        # the reset happens at its stamp: one far ahead would discard every measurement until then
+        if self._refuse_bad_stamp(stamp, INITIAL_POSE_TOPIC, "initial_pose_stamp", MAX_SCHEDULE_LEAD_S):
             return
         self.schedule_reset(stamp, *initial, f"/localization/initial_pose stamped {stamp:.2f} s")
 
