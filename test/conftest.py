@@ -24,6 +24,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
 from omniguide_cli.dds import LOCK_DIR, claim_domain_id as _claim_domain_id  # noqa: E402,F401
+from omniguide_cli.testing import claimed_ros_domain  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -31,22 +32,8 @@ def ros_domain(request):
     """This module's domain id; os.environ carries it (and LOCALHOST discovery) meanwhile."""
     module = request.module.__name__
     seed = zlib.crc32(f"{os.getpid()}:{module}".encode())
-    domain, lock = _claim_domain_id(seed)
-    saved = {k: os.environ.get(k) for k in
-             ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS")}
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    os.environ.pop("ROS_STATIC_PEERS", None)
-    try:
+    with claimed_ros_domain(seed) as domain:
         yield domain
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-        lock.close()
 
 
 @pytest.fixture(scope="module")

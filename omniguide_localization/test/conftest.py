@@ -30,26 +30,14 @@ NODE_MODULES = {
 }
 
 
-from omniguide_cli.dds import claim_domain_id as _claim_domain  # noqa: E402  (the one lock-file claim)
+from omniguide_cli.testing import claimed_ros_domain  # noqa: E402  (the one claim and environment)
 from omniguide_core.node_params import NODES  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def ros_domain(request):
-    domain, lock = _claim_domain(1 + (os.getpid() + zlib.crc32(request.module.__name__.encode())) % 100)
-    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY")}
-    os.environ["ROS_DOMAIN_ID"] = str(domain)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    try:
+    with claimed_ros_domain(1 + (os.getpid() + zlib.crc32(request.module.__name__.encode())) % 100) as domain:
         yield domain
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-        lock.close()
 
 
 @pytest.fixture(scope="module")
