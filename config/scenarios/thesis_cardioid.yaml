@@ -5,6 +5,7 @@
 # unexplained and ignored. The lap is only 6.28 s and the reference starts 4 m away, so the
 # metrics skip a shorter transient (3 s) than the default.
 # Model mode (erratum 3): no actuator limits, truth feedback.
+# Truth, not the fused default: the thesis's Chapter 3 simulations assumed a known state.
 name: thesis_cardioid
 description: "3.5.6 cardioid, scale 2 m, one lap t in [0, 2 pi], heading pi/2, model mode"
 seed: 0

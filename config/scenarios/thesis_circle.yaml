@@ -3,6 +3,7 @@
 # omega_o = 0, heading theta_d = t as printed. 20 s is a little over three laps.
 # Model mode (erratum 3): 3 m/s needs voltages far beyond any real driver, so no actuator
 # limits, truth feedback.
+# Truth, not the fused default: the thesis's Chapter 3 simulations assumed a known state.
 name: thesis_circle
 description: "3.5.4 circle r = 3 m at 1 rad/s, heading = t, model mode"
 seed: 0

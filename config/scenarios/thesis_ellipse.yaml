@@ -2,6 +2,7 @@
 # Start at the origin; reference (2 cos 0.3t, 5 sin 0.3t, pi/2): r1 = 2 m, r2 = 5 m,
 # omega_r = 0.3 rad/s, omega_o = 0. One lap is 2 pi / 0.3 = 20.94 s; we run 21 s.
 # Model mode (erratum 3): no actuator limits, truth feedback.
+# Truth, not the fused default: the thesis's Chapter 3 simulations assumed a known state.
 name: thesis_ellipse
 description: "3.5.5 ellipse 2 m x 5 m at 0.3 rad/s, heading pi/2, model mode"
 seed: 0

@@ -2,6 +2,7 @@
 # Start (30 cm, 0, 0); reference (Vx t, Vy t, pi/4) with Vx = Vy = 10 cm/s (erratum 2: the
 # printed "10 m/s" is implausible for a 78 kg robot), i.e. 0.1 sqrt(2) = 0.14142 m/s at 45 deg.
 # Model mode (erratum 3): no actuator limits, truth feedback.
+# Truth, not the fused default: the thesis's Chapter 3 simulations assumed a known state.
 name: thesis_line
 description: "3.5.3 line at Vx = Vy = 0.1 m/s from (0.3, 0, 0), model mode"
 seed: 0

@@ -6,6 +6,7 @@
 #   --set trajectory.goal=[-1.0,0.0,3.14159]             (n = 4)
 # (all eight: omniguide_core.trajectory.regulation_goals_on_circle()).
 # Model mode (erratum 3): no actuator limits (controller.saturation false), truth feedback.
+# Truth, not the fused default: the thesis's Chapter 3 simulations assumed a known state.
 # The thesis's own gains are for its 1 kHz ISR: --set controller.rate_hz=1000
 #   --set controller.k=[278.57,148.5,37.5]; at 100 Hz they are unstable (K T >= 1).
 name: thesis_regulation

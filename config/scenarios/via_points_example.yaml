@@ -1,5 +1,7 @@
 # Schema example (the project's reference scenario file): the first three via points of the
-# random-destination experiment of thesis Section 3.5.7, at its 20 cm/s speed limit.
+# random-destination experiment of thesis Section 3.5.7, at its 20 cm/s speed limit. Fused feedback
+# (the default): the run starts with the ZigBee pose initialization (2.3.3.5); --set
+# controller.feedback=odom runs on dead reckoning from the known start, as the thesis's experiments did.
 name: via_points_example
 seed: 7
 duration_s: 60
@@ -12,7 +14,7 @@ trajectory:
   accel_limit_mps2: 0.1
   heading_rad: 1.5708                   # fixed heading; omit to keep the start heading
 plant: {k: 0.015, mass: 78.0, inertia: 7.02, c: 0.025, coulomb: 0.0, floor_mu: 0.8}   # true plant; omitted = nominal
-controller: {type: adaptive, rate_hz: 100, feedback: odom}   # type adaptive|backstepping|kinematic; feedback odom|fused|truth
+controller: {type: adaptive, rate_hz: 100, feedback: fused}   # type adaptive|backstepping|kinematic; feedback odom|fused|truth
 zigbee:
   readers: [[0.47, 5.44, 0.75], [4.00, 6.80, 0.74], [4.73, 3.13, 0.74]]   # m
   shadowing_db: 4.0

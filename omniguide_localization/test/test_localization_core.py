@@ -309,10 +309,11 @@ def test_static_fix_error_grows_with_the_shadowing():
 
 def test_run_params_follow_the_feedback_and_refuse_uncalibrated_readers():
     config = REPO / "config"
-    scenario = load_scenario(str(config / "scenarios" / "experiment_via_points.yaml"))   # feedback: odom
-    off, extra = L.localization_run_params(config, scenario, {}, 0.2, 0.1)
+    path = str(config / "scenarios" / "experiment_via_points.yaml")
+    off, extra = L.localization_run_params(config, load_scenario(path, ["controller.feedback=odom"]), {}, 0.2, 0.1)
     assert extra == 0.0 and all(params == {"enabled": False} for params in off.values())
-    fused = dataclasses.replace(scenario, controller=dataclasses.replace(scenario.controller, feedback="fused"))
+    fused = load_scenario(path)
+    assert fused.controller.feedback == "fused"     # the file's, and the default
     on, extra = L.localization_run_params(config, fused, {"wheel_radius": 0.0508}, 0.2, 0.1)
     assert on["ekf"]["readers"] == [v for r in fused.zigbee.readers for v in r]
     assert on["zigbee_emulator"]["seed"] == fused.seed and on["zigbee_emulator"]["shadowing_db"] == 4.0

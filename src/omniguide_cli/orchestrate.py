@@ -169,9 +169,11 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
     node_params.update(localization)
-    if localization["ekf"].get("enabled"):
-        # The fused run first initializes (2.3.3.5) in the EKF's arbitrary frame, then runs the scenario.
-        node_params["controller"]["wait_for_initial_pose"] = True
+    initializes = bool(localization["ekf"].get("enabled"))
+    # The fused run first initializes (2.3.3.5) in the EKF's arbitrary frame, then runs the scenario;
+    # an odom or truth run has no initial pose to wait for (controller.yaml's true would hang it).
+    node_params["controller"]["wait_for_initial_pose"] = initializes
+    if initializes:
         node_params["simulator"]["duration_s"] = float(scenario.duration_s + extra_s)
     if scenario.plant.floor_mu is not None:
         node_params["simulator"]["floor_mu"] = float(scenario.plant.floor_mu)

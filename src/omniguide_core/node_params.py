@@ -207,7 +207,7 @@ CONTROLLER_TYPES = ("adaptive", "backstepping", "kinematic")
 FEEDBACKS = ("odom", "fused", "truth")
 CONTROLLER = ROBOT | schema("controller.yaml", {
     "controller_type": "adaptive",
-    "feedback": "odom",
+    "feedback": "fused",
     "rate_hz": _GAINS.rate_hz,
     "kp": list(_GAINS.kp),
     "k": list(_GAINS.k),
@@ -222,7 +222,7 @@ CONTROLLER = ROBOT | schema("controller.yaml", {
     "feedback_timeout_s": 0.5,
     "time_jump_back_s": 1.0,
     "path_points": 400,
-    "wait_for_initial_pose": False,   # true with fused feedback (the controller node's docstring)
+    "wait_for_initial_pose": True,    # with fused feedback; false on odom/truth (the controller node's docstring)
     "initial_pose_match_m": 0.05,     # warn if the feedback is further than this from the initial pose
 }, positive=("rate_hz", "kp", "k", "beta_band", "beta_hat_initial_ratio", "goal_speed_mps", "goal_accel_mps2",
              "feedback_timeout_s", "time_jump_back_s", "path_points"),

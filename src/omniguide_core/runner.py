@@ -7,7 +7,8 @@ does). The controller runs at the scenario's rate on the NOMINAL parameters. Fee
 * ``truth``: the plant's pose and velocity;
 * ``odom``: dead reckoning (2.14) from the exact wheel speeds, and the velocity they imply, which is
   what the bridge gives the controller on the graph (without encoder quantisation);
-* ``fused``: the model has no ZigBee; it is run as ``odom`` and the metrics say so.
+* ``fused`` (the scenarios' default): the model has no ZigBee; it runs as ``odom`` from the known
+  start, and its metrics say ``odom``.
 
 This is the reference the ROS graph is checked against.
 """
@@ -39,6 +40,11 @@ def scenario_info(scenario: Scenario, nominal: RobotParams) -> dict:
             "transient_s": scenario.transient_s, "beta_true": scenario.robot_params_true(nominal).beta}
 
 
+def model_feedback(feedback: str) -> str:
+    """The feedback the model closes its loop on for a scenario's ``feedback``."""
+    return "odom" if feedback == "fused" else feedback
+
+
 def simulate(scenario: Scenario, nominal: RobotParams | None = None,
              physics_hz: float = DEFAULT_PHYSICS_HZ) -> RunRecord:
     """Run ``scenario`` on the core model; one row per control period."""
@@ -51,7 +57,7 @@ def simulate(scenario: Scenario, nominal: RobotParams | None = None,
     substeps = max(1, int(round(period * physics_hz)))
     dt_physics = period / substeps
     n = int(round(scenario.duration_s / period))
-    feedback = scenario.controller.feedback
+    feedback = model_feedback(scenario.controller.feedback)
     odometry = DeadReckoner(nominal, initial_pose=scenario.initial_pose)
 
     x = np.concatenate([np.asarray(scenario.initial_pose, dtype=float), np.zeros(3)])
@@ -86,7 +92,9 @@ def run_model_scenario(scenario_ref: str, out: Path, overrides: Sequence[str] = 
     began = time.perf_counter()
     record = simulate(scenario, nominal)
     wall_s = time.perf_counter() - began
-    metrics = build_metrics(record, scenario_info(scenario, nominal), {"wall_s": wall_s, "mode": "model"})
+    info = scenario_info(scenario, nominal)
+    info["feedback"] = model_feedback(info["feedback"])
+    metrics = build_metrics(record, info, {"wall_s": wall_s, "mode": "model"})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_metrics_json(out / "metrics.json", metrics)

@@ -34,8 +34,9 @@ Plant keys map onto :class:`~omniguide_core.params.RobotParams` (k -> motor_gain
 body_inertia, c -> viscous_friction, coulomb -> coulomb_friction); ``floor_mu`` is the floor's
 friction coefficient for the physics simulator (omitted: the simulator's own default).
 
-Controller keys: ``type`` adaptive | backstepping | kinematic; ``feedback`` odom | fused | truth
-(the pose the controller closes the loop on); ``kp``, ``k`` (3 each), ``gamma``, ``rate_hz``
+Controller keys: ``type`` adaptive | backstepping | kinematic; ``feedback`` fused (default: the
+run starts with the ZigBee pose initialization) | odom | truth (the pose the controller closes the
+loop on); ``kp``, ``k`` (3 each), ``gamma``, ``rate_hz``
 (defaults: :class:`~omniguide_core.params.ControllerGains`); ``saturation`` (false = the
 thesis's model mode without actuator limits, erratum 3); ``voltage_limit`` [V] (default:
 RobotParams.voltage_limit); ``beta_hat_initial_ratio`` = beta_hat(0) / beta_nominal (1.0).
@@ -213,11 +214,16 @@ FEEDBACK_SOURCES = ("odom", "fused", "truth")
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """Which controller, on which pose feedback, with which gains and actuator limits."""
+    """Which controller, on which pose feedback, with which gains and actuator limits.
+
+    ``feedback`` defaults to ``fused``: the robot does not know where it starts, so a graph run first
+    initializes its pose by ZigBee (2.3.3.5) and the scenario's ``initial_pose`` is the simulator's
+    alone. ``odom`` (dead reckoning from the known start) is what the thesis's experiments ran on.
+    """
 
     type: str = "adaptive"
     rate_hz: float = ControllerGains.rate_hz
-    feedback: str = "odom"
+    feedback: str = "fused"
     kp: tuple[float, float, float] = ControllerGains.kp
     k: tuple[float, float, float] = ControllerGains.k
     gamma: float = ControllerGains.gamma

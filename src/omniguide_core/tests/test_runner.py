@@ -17,6 +17,9 @@ def test_model_run_writes_metrics_and_pictures(tmp_path):
     metrics, files = run_model_scenario("experiment_via_points", tmp_path, ["duration_s=20"])
     written = json.loads((tmp_path / "metrics.json").read_text())
     assert written == metrics
+    # the scenario asks for fused feedback; the model has no ZigBee and says what it ran on
+    assert load_scenario("experiment_via_points").controller.feedback == "fused"
+    assert written["scenario"]["feedback"] == "odom"
     for key in ("mean_cm", "std_cm", "rms_cm", "max_cm", "cross_track_mean_cm", "heading_rms_deg",
                 "transient_s", "vs_feedback_mean_cm"):
         assert np.isfinite(written["tracking"][key])

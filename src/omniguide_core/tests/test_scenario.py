@@ -62,8 +62,9 @@ def test_thesis_simulations_run_in_model_mode_on_truth(name, loaded):
     assert controller.k == (278.57, 148.5, 37.5) and controller.kp == (1.43, 1.5, 2.5)
 
 
-# The thesis's experiments (3.5.7) ran on dead reckoning from a known start; the tour robot finds itself.
-REAL_RUN_FEEDBACK = {"experiment_line": "odom", "experiment_via_points": "odom", "museum_tour": "fused"}
+# Every real run starts from an unknown pose and finds itself (the thesis's experiments, 3.5.7, ran on
+# dead reckoning from a known start: --set controller.feedback=odom).
+REAL_RUN_FEEDBACK = {"experiment_line": "fused", "experiment_via_points": "fused", "museum_tour": "fused"}
 
 
 @pytest.mark.parametrize("name", REAL_RUNS)
@@ -137,7 +138,7 @@ def test_via_points_example_is_the_schema_example(loaded):
     scenario = loaded["via_points_example"]
     assert scenario.seed == 7 and scenario.duration_s == 60.0 and scenario.transient_s == 5.0
     assert scenario.plant.k == 0.015 and scenario.plant.floor_mu == 0.8
-    assert scenario.controller.feedback == "odom"
+    assert scenario.controller.feedback == "fused"
     assert scenario.zigbee.shadowing_db == 4.0 and scenario.zigbee.rate_hz == 5.0
     np.testing.assert_allclose(scenario.trajectory.params["waypoints"], [[3.5, 5.8], [3.0, 6.8], [3.5, 7.5]])
 
@@ -251,6 +252,7 @@ def test_defaults_come_from_the_parameter_classes():
     assert scenario.name == "bare" and scenario.seed == 0 and scenario.transient_s == 5.0
     assert scenario.controller_gains() == gains         # the graph's dead zone, so model and graph agree
     assert scenario.controller.voltage_limit == nominal.voltage_limit
+    assert scenario.controller.feedback == "fused"      # the robot does not know where it starts
     assert scenario.robot_params_true(nominal) == nominal
     np.testing.assert_allclose(scenario.zigbee.readers, READERS_M)
 

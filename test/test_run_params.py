@@ -1,0 +1,38 @@
+"""The orchestrator's run parameters (build_run_params, no ROS): the controller waits for an
+initial pose exactly when the run initializes its pose by ZigBee, i.e. on fused feedback.
+
+config/controller.yaml says wait (a controller started by hand on fused feedback must hold until
+/localization/initial_pose), so a scenario run on odom or truth must say not to, or it would hang.
+"""
+from __future__ import annotations
+
+import pytest
+
+from omniguide_cli import orchestrate
+from omniguide_cli.paths import config_dir
+from omniguide_core.params import load_ros_params
+from omniguide_core.scenario import load_scenario
+
+
+def test_a_controller_started_by_hand_runs_fused_and_waits_for_the_initial_pose():
+    params = load_ros_params(config_dir() / "controller.yaml", "controller")
+    assert params["feedback"] == "fused" and params["wait_for_initial_pose"] is True
+
+
+@pytest.mark.parametrize("feedback, initializes", [("fused", True), ("odom", False), ("truth", False)])
+def test_the_run_waits_for_an_initial_pose_only_when_it_initializes(feedback, initializes, tmp_path):
+    scenario = load_scenario("experiment_line", [f"controller.feedback={feedback}"])
+    params = orchestrate.build_run_params(scenario, tmp_path / "scenario.yaml", "lockstep")
+    assert params["controller"]["feedback"] == feedback
+    assert params["controller"]["wait_for_initial_pose"] is initializes
+    assert params["localizer"]["enabled"] is initializes and params["ekf"]["enabled"] is initializes
+    added_s = params["simulator"]["duration_s"] - scenario.duration_s
+    # the initialization's time is added to the run (config/localization.yaml: about 48 s)
+    assert (20.0 < added_s < 90.0) if initializes else added_s == 0.0
+
+
+def test_a_scenario_without_a_controller_section_runs_fused(tmp_path):
+    path = tmp_path / "bare.yaml"
+    path.write_text("duration_s: 10.0\ninitial_pose: [3.6, 4.0, 0.0]\ntrajectory: {type: regulation, goal: [3.8, 4.0, 0.0]}\n")
+    params = orchestrate.build_run_params(load_scenario(path), path, "lockstep")
+    assert params["controller"]["feedback"] == "fused" and params["controller"]["wait_for_initial_pose"] is True
