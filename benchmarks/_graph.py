@@ -48,6 +48,16 @@ def graph_ready() -> tuple[bool, str]:
     return True, ""
 
 
+def finished_as_skipped(name: str, args, began_wall: float, started: str) -> bool:
+    """True when the graph cannot run here; the benchmark's document is then written as skipped,
+    saying why, so that a bench run on an unbuilt workspace reports instead of failing."""
+    ready, why = graph_ready()
+    if not ready:
+        common.finish(name, args, began_wall, started, {"skipped": f"the graph is not available: {why}"},
+                      f"SKIPPED: {why}")
+    return not ready
+
+
 def cpu_seconds(pid: int) -> float | None:
     """utime + stime of a process [s], None once it is gone."""
     try:

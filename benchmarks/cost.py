@@ -109,9 +109,7 @@ def main() -> None:
     args = common.arguments(__doc__.splitlines()[0])
     began, started = time.monotonic(), common.now_iso()
     out = Path(args.json).parent / "cost_runs" if args.json else Path("/tmp/omniguide_bench/cost_runs")
-    ready, why = _graph.graph_ready()
-    if not ready:
-        common.finish("cost", args, began, started, {"skipped": f"the graph is not available: {why}"}, f"SKIPPED: {why}")
+    if _graph.finished_as_skipped("cost", args, began, started):
         return
     duration = 4.0 if args.quick else 10.0
     rates = (100,) if args.quick else RATES_HZ

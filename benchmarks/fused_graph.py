@@ -115,10 +115,7 @@ def main() -> None:
     args = common.arguments(__doc__.splitlines()[0], extra=options)
     began, started = time.monotonic(), common.now_iso()
     out = Path(args.json).parent / "fused_graph_runs" if args.json else Path("/tmp/omniguide_bench/fused_graph_runs")
-    ready, why = _graph.graph_ready()
-    if not ready:
-        common.finish("fused_graph", args, began, started, {"skipped": f"the graph is not available: {why}"},
-                      f"SKIPPED: {why}")
+    if _graph.finished_as_skipped("fused_graph", args, began, started):
         return
     duration = args.duration if args.duration is not None else (QUICK_DURATION_S if args.quick else DEFAULT_DURATION_S)
     fitting = max(1, int(duration // RUN_SIM_S))

@@ -29,10 +29,7 @@ def main() -> None:
     args = common.arguments(__doc__.splitlines()[0])
     began, started = time.monotonic(), common.now_iso()
     out = Path(args.json).parent / "loop_runs" if args.json else Path("/tmp/omniguide_bench/loop_runs")
-    ready, why = _graph.graph_ready()
-    if not ready:
-        results = {"skipped": f"the graph is not available: {why}"}
-        common.finish("loop", args, began, started, results, f"SKIPPED: {why}")
+    if _graph.finished_as_skipped("loop", args, began, started):
         return
     rates = (100,) if args.quick else RATES_HZ
     duration = 4.0 if args.quick else 10.0
