@@ -34,7 +34,10 @@ QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 30, "loop": 4
 # Opt-in: run only when named. Each takes --duration S (default: its module's DEFAULT_DURATION_S,
 # QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
 # lockstep real-time factor of 0.5, a loaded machine) plus OPT_IN_STARTUP_S.
-OPT_IN = ("long_run", "fused_graph")
+OPT_IN = ("long_run", "fused_graph", "reliability")
+# Opt-in benchmarks whose length is simulated time (--duration); the others have a fixed limit.
+BY_DURATION = ("long_run", "fused_graph")
+LIMIT_S["reliability"], QUICK_LIMIT_S["reliability"] = 1800, 240   # the fault suite, once
 OPT_IN_WALL_PER_SIM_S = 2.0
 OPT_IN_STARTUP_S = 300.0
 MANIFEST = "bench_run.json"
@@ -46,7 +49,7 @@ def add_parser(subparsers) -> None:
                    help=f"benchmarks to run (default: {', '.join(BENCHMARKS)}; opt-in, only when named: {', '.join(OPT_IN)})")
     p.add_argument("--quick", action="store_true", help="short versions (under 3 minutes in all)")
     p.add_argument("--duration", type=float, metavar="S",
-                   help=f"simulated seconds for the opt-in benchmarks named ({', '.join(OPT_IN)})")
+                   help=f"simulated seconds for the opt-in benchmarks named ({', '.join(BY_DURATION)})")
     p.add_argument("--out", help="where the JSON goes (default runs/bench, runs/bench-quick with --quick)")
     p.add_argument("--report-only", action="store_true", help="only regenerate RESULTS.md from the JSON in --out")
     p.set_defaults(func=run_bench)
@@ -61,8 +64,8 @@ def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
     unknown = [n for n in names if n not in BENCHMARKS + OPT_IN]
     if unknown:
         raise ValueError(f"unknown benchmark(s) {', '.join(unknown)} (known: {', '.join(BENCHMARKS + OPT_IN)})")
-    if args.duration is not None and not any(n in OPT_IN for n in names):
-        raise ValueError(f"--duration is for the opt-in benchmarks ({', '.join(OPT_IN)}); name one")
+    if args.duration is not None and not any(n in BY_DURATION for n in names):
+        raise ValueError(f"--duration is for the opt-in benchmarks ({', '.join(BY_DURATION)}); name one")
     out = Path(args.out) if args.out else repo_root() / "runs" / ("bench-quick" if args.quick else "bench")
     out.mkdir(parents=True, exist_ok=True)
     command = "./omniguide bench" + "".join(f" {n}" for n in args.names) + (" --quick" if args.quick else "") \
@@ -73,7 +76,7 @@ def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
         began = time.monotonic()
         run = {"command": command, "started": time.strftime("%Y-%m-%d %H:%M:%S %z"), "quick": args.quick}
         for name in names:
-            code, wall = run_one(name, out, args.quick, args.duration if name in OPT_IN else None)
+            code, wall = run_one(name, out, args.quick, args.duration if name in BY_DURATION else None)
             manifest.setdefault("benchmarks", {})[name] = {"exit_code": code, "wall_s": round(wall, 1)}
             failures += code != 0
         run.update({"wall_s": round(time.monotonic() - began, 1), "names": names})
@@ -94,7 +97,7 @@ def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
 
 def wall_limit_s(name: str, quick: bool, duration_s: float | None = None) -> float:
     """The wall-time limit of one benchmark [s]; an opt-in one's follows its simulated duration."""
-    if name not in OPT_IN:
+    if name not in BY_DURATION:
         return (QUICK_LIMIT_S if quick else LIMIT_S)[name]
     if duration_s is None:
         module = _module(name)
