@@ -15,7 +15,8 @@ A run is what the graph does period by period, with the pieces its nodes run:
   config/localization.yaml). The node's LaggedPoseFilter fuses each reading at the period of its
   stamp; so does this run, directly (the same numbers, test_localization_core, at half the cost);
 * :func:`encoder_run`: the bridge's encoder chain on a route, with a QEP channel that freezes, its
-  :class:`~omniguide_core.sopc.EncoderFreezeDetector` and the dead reckoning behind it.
+  :class:`~omniguide_core.sopc.EncoderFreezeDetector`, the
+  :class:`~omniguide_core.wheel_slip.WheelSlipDetector` and the dead reckoning behind them.
 
 Each source of randomness has its own stream (readings, wheels, faults), and silences drop
 readings after they are drawn, so one seed gives the same shadowing and wheel noise with and
@@ -38,6 +39,7 @@ from .localization import (CALIBRATION_ROW, SITE_ROW, Outage, ReadingSchedule, c
 from .params import RobotParams, load_ros_params
 from .pybullet_plant import PyBulletPlant
 from .sopc import EncoderFreezeDetector, QepUnwrapper, WheelVelocityEstimator, shaft_angle_to_counts
+from .wheel_slip import WheelSlipDetector
 from .zigbee import ReaderCalibration, RssiEmulator
 
 
@@ -76,11 +78,13 @@ def scenario_route(scenario_name: str, params: RobotParams, physics_hz: float = 
 @dataclass(frozen=True)
 class SlipBurst:
     """For t_start <= t < t_end the floor's friction is ``mu`` and every motor gets full voltage in
-    the direction of its command (a controller trying to catch up on a wet patch)."""
+    the direction of its command (a controller trying to catch up on a wet patch). ``wheels``: the
+    wheels on the wet patch (empty: all four)."""
 
     t_start: float
     t_end: float
     mu: float
+    wheels: tuple[int, ...] = ()
 
     def active(self, t: float) -> bool:
         return self.t_start <= t < self.t_end
@@ -89,7 +93,7 @@ class SlipBurst:
 def plant_route(params: RobotParams, start_pose, voltages, duration_s: float, bursts: Sequence[SlipBurst] = (),
                 floor_mu: float = 0.8, control_hz: float = 100.0, physics_hz: float = 1000.0) -> Route:
     """The PyBullet plant driven open loop by ``voltages`` [V] (4,) per control period, with slip bursts
-    (``PyBulletPlant.set_floor_mu``, as the simulator's ``slip_bursts``). omega are the wheels' own
+    (``PyBulletPlant.set_wheel_mu``; the simulator's ``slip_bursts`` wet all four wheels). omega are the wheels' own
     spin rates: while they slip the encoders see motion the chassis does not make."""
     steps = int(round(physics_hz / control_hz))
     n = int(round(duration_s * control_hz))
@@ -102,7 +106,10 @@ def plant_route(params: RobotParams, start_pose, voltages, duration_s: float, bu
         for k in range(n):
             truth[k], omega[k] = plant.pose, plant.wheel_rates
             burst = next((b for b in bursts if b.active(t[k])), None)
-            plant.set_floor_mu(floor_mu if burst is None else burst.mu)
+            mu = np.full(4, floor_mu)
+            if burst is not None:
+                mu[list(burst.wheels) if burst.wheels else slice(None)] = burst.mu
+            plant.set_wheel_mu(mu)
             applied[k] = base if burst is None else full
             for _ in range(steps):
                 plant.step(applied[k])
@@ -322,25 +329,37 @@ def _read(pose_filter: PoseFilter, emulator: RssiEmulator, schedule: ReadingSche
 
 @dataclass
 class EncoderRun:
-    """Odometry position error [m] per period, when each channel was found frozen (NaN: never)."""
+    """Odometry position error [m] per period, when each channel was found frozen (NaN: never),
+    whether the slip detector said slipping in each period and the periods where a slip started."""
 
     t: np.ndarray
     odometry_error: np.ndarray
     detected_at: np.ndarray
+    slipping: np.ndarray
+    slip_starts: np.ndarray
+
+    def slip_detected_after(self, t_start: float) -> float:
+        """Seconds from ``t_start`` to the first slip start at or after it (NaN: none)."""
+        later = self.t[self.slip_starts][self.t[self.slip_starts] >= t_start - 1e-9]
+        return float(later[0] - t_start) if len(later) else math.nan
 
 
 def encoder_run(route: Route, params: RobotParams, frozen_channel: Optional[int] = None, frozen_from: float = 0.0,
                 repair: bool = True, velocity_window: int = 2, qep_bits: int = 18) -> EncoderRun:
     """The bridge's chain on ``route``: shaft angle -> counts -> QEP register (wrapping) -> unwrapped
-    counts -> wheel speeds -> EncoderFreezeDetector -> dead reckoning (2.14). From ``frozen_from`` the
-    register of ``frozen_channel`` holds its value (a dead encoder line); ``repair`` uses the
-    detector's three-wheel speeds for a frozen channel, as the bridge does."""
+    counts -> wheel speeds -> EncoderFreezeDetector -> WheelSlipDetector -> dead reckoning (2.14). From
+    ``frozen_from`` the register of ``frozen_channel`` holds its value (a dead encoder line); ``repair``
+    uses the freeze detector's three-wheel speeds for a frozen channel, as the bridge does. The slip
+    detector gets the voltages of the period before each reading, the ones the bridge's DACs held."""
     rate = 1.0 / route.dt
     angles = np.cumsum(route.omega, axis=0) * route.dt
     modulus = 1 << qep_bits
     unwrappers = [QepUnwrapper(bits=qep_bits) for _ in range(4)]
     velocity = WheelVelocityEstimator(params, rate_hz=rate, window=velocity_window)
     detector = EncoderFreezeDetector(rate)
+    slip = WheelSlipDetector(params, rate)
+    slipping = np.zeros(len(route.t), dtype=bool)
+    slip_starts = np.zeros(len(route.t), dtype=bool)
     odometry = DeadReckoner(params, initial_pose=route.truth[0])
     error = np.zeros(len(route.t))
     detected_at = np.full(4, np.nan)
@@ -356,5 +375,7 @@ def encoder_run(route: Route, params: RobotParams, frozen_channel: Optional[int]
             detected_at[channel] = t if np.isnan(detected_at[channel]) else detected_at[channel]
         if repair:
             omega = detector.repair(omega)
+        slip_starts[k] = slip.update(omega, route.voltage[k - 1] if k else np.zeros(4))
+        slipping[k] = slip.slipping
         error[k] = np.hypot(*(odometry.update(omega, route.dt)[:2] - route.truth[k, :2]))
-    return EncoderRun(route.t, error, detected_at)
+    return EncoderRun(route.t, error, detected_at, slipping, slip_starts)

@@ -155,6 +155,7 @@ class PyBulletPlant:
             raise PlantInputError(f"'params_true' must be a RobotParams, got {type(params_true).__name__}")
         self._params = params_true
         self._floor_mu = _finite_scalar("floor_mu", floor_mu, 0.0, inclusive=True)
+        self._wheel_mu = np.full(WHEEL_COUNT, self._floor_mu)
         self._physics_hz = _finite_scalar("physics_hz", physics_hz, 0.0, inclusive=False)
         self._slip_stiffness = _finite_scalar("slip_stiffness", slip_stiffness, 0.0, inclusive=False)
         self._brake = _finite_scalar("brake_torque", brake_torque, 0.0, inclusive=True)
@@ -288,6 +289,14 @@ class PyBulletPlant:
     def set_floor_mu(self, mu: float) -> None:
         """Change the wheel-floor friction coefficient (a slippery patch, a slip burst)."""
         self._floor_mu = _finite_scalar("mu", mu, 0.0, inclusive=True)
+        self._wheel_mu = np.full(WHEEL_COUNT, self._floor_mu)
+
+    def set_wheel_mu(self, mu: ArrayLike) -> None:
+        """The friction coefficient under each wheel: one wheel on a wet patch, the others on the floor."""
+        mu = _finite_vector("mu", mu, WHEEL_COUNT)
+        if np.any(mu < 0.0):
+            raise PlantInputError(f"'mu' must be >= 0 under every wheel, got {mu}")
+        self._wheel_mu = mu
 
     def close(self) -> None:
         """Disconnect from PyBullet; further calls raise. Safe to call twice."""
@@ -315,7 +324,7 @@ class PyBulletPlant:
         contact_speed = self._Q @ twist            # (3.9): r omega_i when rolling without slip
         self._omega, self._traction = implicit_wheel_step(
             self._omega, contact_speed, voltages, self._params, self._dt, self._slip_stiffness,
-            self._floor_mu * self._normal_loads, self._brake if self._brake_applied else 0.0)
+            self._wheel_mu * self._normal_loads, self._brake if self._brake_applied else 0.0)
         self._slip = self._params.wheel_radius * self._omega - contact_speed
         force_world = to_world @ (self._Q.T @ self._traction)                # (3.8), then (3.6)
         self._apply_force(self._chassis, -1, [force_world[0], force_world[1], 0.0], position,

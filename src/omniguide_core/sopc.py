@@ -14,6 +14,7 @@ each piece so the simulator and the FPGA bridge node speak exactly what the hard
 * :class:`DacCodec` (volts <-> 12-bit codes);
 * :class:`WheelVelocityEstimator` (speed from counts at the ISR rate);
 * :class:`EncoderFreezeDetector` (a QEP channel that stopped counting: FAULT_FLAGS.ENCODER_FROZEN);
+  FAULT_FLAGS.WHEEL_SLIP comes from :class:`omniguide_core.wheel_slip.WheelSlipDetector`;
 * :class:`RegisterMap` (the Avalon-MM register file) and the TCP frame codec
   (:func:`decode_request`, :func:`handle_request`, ...).
 """
@@ -587,13 +588,15 @@ class StatusBit(enum.IntFlag):
 
 
 class Fault(enum.IntFlag):
-    """FAULT_FLAGS bits, latched until CONTROL.CLEAR_FAULTS."""
+    """FAULT_FLAGS bits, latched until CONTROL.CLEAR_FAULTS, except WHEEL_SLIP: set while a wheel
+    slips and cleared once the wheels roll again (:meth:`RegisterMap.set_wheel_slip`)."""
 
     WATCHDOG = 1 << 0
     DAC_SATURATION = 1 << 1
     NAN_COMMAND = 1 << 2
     ENCODER_FROZEN = 1 << 3
     SIM_TIMEOUT = 1 << 4
+    WHEEL_SLIP = 1 << 5
 
 
 @dataclass(frozen=True)
@@ -613,7 +616,7 @@ class Register:
 
 
 MAP_ID = 0x4F4D4E49          # 'OMNI'
-MAP_VERSION = 0x00010100     # 1.1.0 (1.1: STATUS.BRAKE) as major << 16 | minor << 8 | patch
+MAP_VERSION = 0x00010200     # 1.2.0 (1.1 STATUS.BRAKE, 1.2 FAULT_FLAGS.WHEEL_SLIP): major << 16 | minor << 8 | patch
 QEP_BITS = 18
 DAC_BITS = 12
 
@@ -639,9 +642,9 @@ def _default_registers() -> tuple[Register, ...]:
         Register("ISR_PERIOD_US", 0x34, 16, Access.RW, 1000, "Control ISR period [us]", minimum=1),
         Register("WATCHDOG_TIMEOUT_MS", 0x38, 16, Access.RW, 100,
                  "DACs go to 0 V if no DAC write for this long [ms]", minimum=1),
-        Register("FAULT_FLAGS", 0x3C, 5, Access.RO, 0,
+        Register("FAULT_FLAGS", 0x3C, 6, Access.RO, 0,
                  "Latched: bit0 watchdog, bit1 DAC saturation, bit2 NaN command, bit3 encoder frozen, "
-                 "bit4 sim timeout; cleared by CONTROL bit3"),
+                 "bit4 sim timeout; cleared by CONTROL bit3. Live: bit5 wheel slip, while it lasts"),
         Register("REJECTED_COMMANDS", 0x40, 32, Access.RO, 0, "Commands refused (NaN, ...), saturating"),
     ]
     return tuple(registers)
@@ -774,6 +777,14 @@ class RegisterMap:
         if bits & ~all_faults:
             raise SopcError(f"'fault' has bits outside FAULT_FLAGS (0x{all_faults:02X}): 0x{bits:X}")
         self._values[self.offset_of("FAULT_FLAGS")] |= bits
+
+    def set_wheel_slip(self, slipping: bool) -> None:
+        """FAULT_FLAGS.WHEEL_SLIP follows the slip detector: a slip ends when the wheels roll again."""
+        offset = self.offset_of("FAULT_FLAGS")
+        if slipping:
+            self._values[offset] |= int(Fault.WHEEL_SLIP)
+        else:
+            self._values[offset] &= ~int(Fault.WHEEL_SLIP)
 
     def set_dac_saturated(self, index: int, saturated: bool) -> None:
         """Report whether wheel ``index``'s last voltage command was clamped; latches the fault."""
