@@ -30,10 +30,14 @@ from omniguide_core.pybullet_plant import PyBulletPlant
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, check_stamp, finite_vector,
                                    make_joint_state, make_odometry, sec_to_time, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
-from omniguide_ros.runtime import main_for, wall_timer
+from omniguide_ros.runtime import FINAL_ACK_TIMEOUT_S, main_for, wall_timer
 from omniguide_ros.qos import LATCHED, RELIABLE
 
-FINAL_ACK_TIMEOUT_S = 1.0
+# Per publisher at the end of the run, longer than a stop's (FINAL_ACK_TIMEOUT_S, for all
+# publishers): no stop grace bounds this wait, and the final period is the bag's last. A reader
+# sometimes acknowledges only on the writer's next heartbeat, about 2 s after the last sample
+# (measured: 2 runs in 12): the first wait runs out, the second sees the ack.
+FINAL_PERIOD_ACK_TIMEOUT_S = 2 * FINAL_ACK_TIMEOUT_S
 FIRST_ANSWER_TIMEOUT_S = 30.0
 MAX_CATCH_UP_PERIODS = 5
 SCHEMA = SIMULATOR
@@ -132,7 +136,7 @@ class SimulatorNode(Node):
         # The final period must reach the bridge before this participant leaves: a reliable
         # sample published just before shutdown is otherwise lost for some readers at random.
         for publisher in (self.pub_clock, self.pub_wheels, self.pub_truth):
-            publisher.wait_for_all_acked(Duration(seconds=FINAL_ACK_TIMEOUT_S))
+            publisher.wait_for_all_acked(Duration(seconds=FINAL_PERIOD_ACK_TIMEOUT_S))
         # Leave the graph: the orchestrator waits for this node to exit with 0.
         self.context.try_shutdown()
 
