@@ -1,4 +1,4 @@
-"""reliability: the fault suite (test/faults, test/test_graph_faults.py) run once, its outcome and every figure it measured.
+"""reliability: the fault suite (test/faults, test/test_graph_faults.py and the bag and parameter tests) run once, its outcome and every figure it measured.
 
 The suite's tests assert what must hold when a node dies, lies, goes quiet or is fed garbage,
 and print what they measured (the time to 0 V, the fused error during a silence, the counters of
@@ -20,7 +20,9 @@ from pathlib import Path
 import _common as common
 from omniguide_cli.testing import isolated_ros_env
 
-SUITE = ("test/faults", "test/test_graph_faults.py")
+# The fault suite, and the two files README's Reliability table also quotes (recorder SIGKILL,
+# refused parameter files).
+SUITE = ("test/faults", "test/test_graph_faults.py", "test/test_bag_tools.py", "src/omniguide_core/tests/test_node_params.py")
 QUICK_SUITE = ("test/faults/test_register_protocol.py",)   # the core-only part that fits in --quick
 MAX_LINES_PER_TEST = 16
 MAX_LINE_CHARS = 600
