@@ -3,7 +3,9 @@
 Steps once per control period, triggered by the feedback message for that period (the way the
 thesis's 1 kHz ISR is triggered by the timer that latches the QEP counters), so the graph runs
 the same in lockstep and in real time. A feedback message with the stamp already answered is a
-simulator resend: the last command is published again, unchanged.
+simulator resend: the last command is published again, unchanged. After a stall of this node (an
+overrun: a GC pause, a scheduler stall) only the newest queued feedback is answered; the periods
+queued behind it have passed and are counted (skipped_backlog, missed_periods), not replayed.
 
 Feedback: ``odom`` (/odom, dead reckoning from the bridge), ``fused`` (/odometry/filtered, the EKF),
 or ``truth`` (/sim/ground_truth, for evaluation only). If feedback stops for longer than
@@ -44,12 +46,13 @@ from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, WHEEL_NAMES, RejectedMes
                                    pose_to_msg, sec_to_time, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import main_for, wall_timer
-from omniguide_ros.qos import LATCHED, RELIABLE
+from omniguide_ros.qos import LATCHED, LOOP_QOS_DEPTH, RELIABLE
 
 FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
 STATE_NAMES = ["error_x", "error_y", "error_theta", "beta_hat", "saturated", "lyapunov",
                "compute_us", "missed_periods", "rejected_feedback"]
 SCHEMA = CONTROLLER
+BACKLOG_SETTLE_S = 0.002   # after a stall, the middleware hands a backlog over in chunks about this far apart
 
 
 class ControllerNode(Node):
@@ -84,7 +87,8 @@ class ControllerNode(Node):
         self.pub_state = self.create_publisher(JointState, "/controller/state", RELIABLE)
         self.pub_ref = self.create_publisher(Odometry, "/controller/reference", RELIABLE)
         self.pub_path = self.create_publisher(Path, "/controller/path", LATCHED)
-        self.create_subscription(Odometry, FEEDBACK_TOPICS[p["feedback"]], self.on_feedback, RELIABLE)
+        self.sub_feedback = self.create_subscription(Odometry, FEEDBACK_TOPICS[p["feedback"]], self.on_feedback,
+                                                     RELIABLE)
         self.create_subscription(PoseStamped, "/goal_pose", self.on_goal, 10)
         if self.waiting_for_initial_pose:
             self.create_subscription(PoseWithCovarianceStamped, "/localization/initial_pose", self.on_initial_pose,
@@ -206,18 +210,61 @@ class ControllerNode(Node):
 
     # -- the control step -------------------------------------------------------------------
     def on_feedback(self, msg: Odometry) -> None:
+        # After a stall of this node (a GC pause, a scheduler stall: an overrun) the periods it
+        # missed are queued behind this message. Their time has passed: answering each would send
+        # the plant a burst of stale commands. Every message is checked and counted; only the
+        # newest is answered, and the skipped periods count as missed.
+        states = [s for s in map(self.checked_feedback, [msg, *self.queued_feedback()]) if s is not None]
+        if not states:
+            return
+        newest = states[-1]
+        for stamp, _, _ in states[:-1]:
+            if stamp != newest[0]:
+                self.count_superseded(stamp)
+        self.answer_feedback(*newest)
+
+    def queued_feedback(self) -> list[Odometry]:
+        """The feedback messages queued behind the one being handled. A backlog reaches the reader
+        in chunks after a stall, so once one is found, wait briefly for the rest."""
+        queued: list[Odometry] = []
+        while len(queued) < LOOP_QOS_DEPTH and (more := self.take_feedback()):
+            queued += more
+            time.sleep(BACKLOG_SETTLE_S)
+        return queued
+
+    def take_feedback(self) -> list[Odometry]:
+        """Every feedback message the reader holds, taken as the executor would take them (rclpy has
+        no public call for it)."""
+        taken: list[Odometry] = []
+        with self.sub_feedback.handle:
+            while len(taken) < LOOP_QOS_DEPTH and (info := self.sub_feedback.handle.take_message(Odometry, False)):
+                taken.append(info[0])
+        return taken
+
+    def checked_feedback(self, msg: Odometry) -> tuple[float, np.ndarray, np.ndarray] | None:
         try:
             stamp, pose, velocity = odometry_to_state(msg)
         except RejectedMessage as exc:
             self.counters["rejected_feedback"] += 1
             self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)
-            return
+            return None
         try:   # a period far ahead would make every later one look late: no command for them
             check_stamp(stamp, clock_now_s(self))
         except RejectedMessage as exc:
             tally(self.counters, "rejected_feedback_stamps")
             self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)
-            return
+            return None
+        return stamp, pose, velocity
+
+    def count_superseded(self, stamp: float) -> None:
+        """A checked feedback message with a newer one behind it: late, or a skipped period."""
+        order = order_of(stamp, self.last_stamp, self.p["time_jump_back_s"])
+        if order is StampOrder.LATE:
+            tally(self.counters, "late_feedback")
+        elif order is not StampOrder.RESEND:
+            tally(self.counters, "skipped_backlog")
+
+    def answer_feedback(self, stamp: float, pose: np.ndarray, velocity: np.ndarray) -> None:
         self.last_feedback_wall = time.monotonic()
         self.timed_out = False
         if order_of(stamp, self.last_stamp, self.p["time_jump_back_s"]) is StampOrder.JUMP_BACK:
