@@ -175,11 +175,13 @@ SIMULATOR = ROBOT | schema("simulator.yaml", {
     "duration_s": 0.0,
     "lockstep_resend_s": 1.0,
     "lockstep_timeout_s": 2.0,
+    "command_timeout_s": 0.5,  # realtime: no motor voltage this long -> 0 V and the brakes (a dead bridge)
     "autostart": True,        # False: wait for a std_srvs/Trigger call on ~/start (the orchestrator's start gate)
     "start_delay_s": 0.5,
     "gui": False,
     "slip_bursts": [0.0],     # flat [t_start, t_end, mu, ...] triples; [0.0] = none
-}, positive=("physics_rate_hz", "control_rate_hz", "real_time_factor", "lockstep_resend_s", "lockstep_timeout_s"),
+}, positive=("physics_rate_hz", "control_rate_hz", "real_time_factor", "lockstep_resend_s", "lockstep_timeout_s",
+             "command_timeout_s"),
    non_negative=("floor_mu", "brake_torque_nm", "duration_s", "start_delay_s"),
    choices={"mode": ("lockstep", "realtime")}, lengths={"initial_pose": 3})
 
@@ -197,7 +199,14 @@ BRIDGE = ROBOT | schema("bridge.yaml", {
     "tcp_port": 0,
     "sim_timeout_s": 2.0,
     "time_jump_back_s": 1.0,
-}, positive=("control_rate_hz", "velocity_window", "watchdog_timeout_ms", "sim_timeout_s", "time_jump_back_s"),
+    # omniguide_core.wheel_slip.WheelSlipDetector: FAULT_FLAGS.WHEEL_SLIP
+    "slip_window_s": 0.05,
+    "slip_accel_margin": 20.0,
+    "slip_residual": 0.25,
+    "slip_confirm_s": 0.03,
+    "slip_residual_confirm_s": 0.3,
+}, positive=("control_rate_hz", "velocity_window", "watchdog_timeout_ms", "sim_timeout_s", "time_jump_back_s",
+             "slip_window_s", "slip_accel_margin", "slip_residual", "slip_confirm_s", "slip_residual_confirm_s"),
    non_negative=("position_variance_per_metre", "heading_variance_per_metre", "heading_variance_per_radian",
                  "tcp_port"),
    choices={"dead_reckoning": ("rk2", "rk4")}, lengths={"initial_pose": 3})

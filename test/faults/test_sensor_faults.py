@@ -1,5 +1,5 @@
-"""Sensor faults on the ROS-free core: each one detected (gate, reader monitor, encoder detector)
-instead of poisoning the fused estimate.
+"""Sensor faults on the ROS-free core: each one detected (gate, reader monitor, encoder and slip
+detectors) instead of poisoning the fused estimate.
 
 The runs (omniguide_core.fault_injection) are the graph's, period by period, with its nodes' core
 pieces and its configuration: the experiment_via_points route (60 s, 7.8 m) on the core model,
@@ -15,15 +15,19 @@ the run in which that reader is simply silent. Reader 1 is the one at (4.00, 6.8
 | reader 1 stuck at its last reading from 10 s | ReaderHealth 'stuck' (10 equal readings in a row) | 242 of its 250 readings quarantined; fused rms 0.085 m = x0.81 the fault-free run (0.105 m), x1.10 the run with reader 1 silent (0.077 m), max 0.13 m. Gate alone: the stuck readings pass it, rms 0.261 m (x2.5) |
 | reader 1 +20 dB from 10 s | ReaderHealth 'inconsistent' (median normalized innovation 5.7 > 2) | 233 of its 242 readings quarantined, the other 10 refused by the gate; fused rms 0.077 m = x0.74 fault-free, x1.00 reader silent |
 | multipath: 5 s bursts every 10 s from 10 s, 30 % of readings +-20 dB | Mahalanobis gate (3 sigma) | 125 excursions, 132 readings gated (fault-free 14); no reader quarantined; fused rms 0.130 m = x1.24 fault-free, max 0.19 m |
-| wheel slip (PyBullet plant): mu 0.8 -> 0.01 and full voltage for 1 s at 8 s and 18 s | not detected (below) | odometry +0.29 m and +0.26 m per burst, 0.64 m at 30 s; fused max 0.42 m (odometry 0.66 m), 9 s after each burst 0.78 and 0.66 of its post-burst peak, 0.27 m at 30 s (0.42 of odometry); no reader quarantined, no encoder flagged |
+| wheel slip (PyBullet plant): mu 0.8 -> 0.01 and full voltage for 1 s at 8 s and 18 s | WheelSlipDetector -> FAULT_FLAGS.WHEEL_SLIP (bridge); the EKF is not told (below) | flagged 0.04 s after each burst start, cleared 0.03 s after its end; 0 false alarms on this route and on the fault-free via-point route (also with a frozen channel). Fused (unchanged): odometry +0.29 m and +0.26 m per burst, 0.64 m at 30 s; fused max 0.42 m (odometry 0.66 m), 9 s after each burst 0.78 and 0.66 of its post-burst peak, 0.27 m at 30 s (0.42 of odometry); no reader quarantined, no encoder flagged |
 | QEP channel 1 frozen from 20 s | EncoderFreezeDetector -> FAULT_FLAGS.ENCODER_FROZEN (bridge) | latched at 20.19 s; odometry on the raw counts 2.35 m off at 60 s, on the other three wheels 0.022 m (healthy 0.0002 m) |
 
 Slip: a symmetric slip (every wheel spinning in the commanded direction) keeps the wheel speeds
 consistent with a rigid body, and a 0.3 m error moves an RSSI by 1-1.5 dB (0.3 sigma), so neither
-the wheels nor the readers tell the filter; its covariance does not cover the jump and the readers
-pull it back only at the rate that covariance allows. What holds is that the fused error stays below
-the odometry's and shrinks. Covering slip needs evidence the EKF is not given (an IMU, or the bridge
-comparing each wheel's acceleration with what its motor can do on a rolling robot).
+the kinematic redundancy nor the readers tell the filter. The bridge's WheelSlipDetector
+(omniguide_core.wheel_slip) sees it all the same: the wheels spin up far faster than the voltages
+can accelerate a rolling robot ((3.22) with the platform's reflected inertia, against a free
+wheel's I_w in (3.10)); one wheel slipping alone also leaves a kinematic residual
+(test_wheel_slip). The EKF does not use the flag yet (left: it could stop trusting the wheel speeds
+while FAULT_FLAGS.WHEEL_SLIP is set): its covariance does not cover the jump and the readers pull
+it back only at the rate that covariance allows. What holds is that the fused error stays below
+the odometry's and shrinks.
 """
 from __future__ import annotations
 
@@ -205,9 +209,10 @@ def test_multipath_bursts_are_gated_and_counted(route, site, fault_free):
 # 5. Wheel slip bursts in the PyBullet plant
 # --------------------------------------------------------------------------------------------
 
-def test_wheel_slip_bursts_drift_the_odometry_and_the_fused_error_stays_below_it_and_shrinks(site):
+def test_wheel_slip_bursts_are_flagged_drift_the_odometry_and_the_fused_error_stays_below_it_and_shrinks(site):
     """A 1.5 m circle inside the readers' triangle, open loop at the voltages of (0.15 m/s, 0.1 rad/s);
-    each burst: floor mu 0.01 and every motor at full voltage in its commanded direction for 1 s."""
+    each burst: floor mu 0.01 and every motor at full voltage in its commanded direction for 1 s.
+    The bridge's chain flags each burst (FAULT_FLAGS.WHEEL_SLIP) and nothing else."""
     volts = PARAMS.viscous_friction * wheel_speeds_from_body_twist((0.15, 0.0, 0.1), PARAMS) / PARAMS.motor_gain
     bursts = (SlipBurst(8.0, 9.0, 0.01), SlipBurst(18.0, 19.0, 0.01))
     slippery = plant_route(PARAMS, (3.07, 3.62, 0.0), volts, 30.0, bursts)
@@ -230,7 +235,18 @@ def test_wheel_slip_bursts_drift_the_odometry_and_the_fused_error_stays_below_it
     assert all(v < 0.9 * p for v, p in zip(later, peaks))         # and shrinking after each burst
     assert run.error[-1] < 0.5 * run.odometry_error[-1]
     assert all(h["quarantines"] == 0 for h in run.status["readers"].values())
-    assert np.all(np.isnan(encoder_run(slippery, PARAMS).detected_at))   # slip is not a frozen encoder
+
+    bridge_chain = encoder_run(slippery, PARAMS)
+    delays = [bridge_chain.slip_detected_after(b.t_start) for b in bursts]
+    slipping_t = bridge_chain.t[bridge_chain.slipping]
+    in_a_burst = np.array([any(b.t_start <= t <= b.t_end + 0.1 for b in bursts) for t in slipping_t])
+    ends = [float(slipping_t[slipping_t <= b.t_end + 0.1].max() - b.t_end) for b in bursts]
+    report("slip detector", detected_after_s=[round(d, 3) for d in delays], cleared_after_end_s=[round(e, 3) for e in ends],
+           slip_starts=int(bridge_chain.slip_starts.sum()), slipping_outside_bursts=int(np.sum(~in_a_burst)))
+    assert np.all(np.isnan(bridge_chain.detected_at))                   # slip is not a frozen encoder
+    assert all(0.0 < round(d, 6) <= 0.04 for d in delays)
+    assert bridge_chain.slip_starts.sum() == len(bursts) and in_a_burst.all()   # no false alarm
+    assert all(-0.01 <= e <= 0.1 for e in ends)                          # not latched: ends with the burst
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,6 +263,7 @@ def test_frozen_encoder_channel_is_latched_and_the_odometry_falls_back_on_three_
            three_wheel_odometry_error_end_m=float(repaired.odometry_error[-1]),
            healthy_error_end_m=float(healthy.odometry_error[-1]))
     assert np.all(np.isnan(healthy.detected_at))
+    assert healthy.slipping.sum() == repaired.slipping.sum() == 0        # neither is a slipping wheel
     assert frozen_from < repaired.detected_at[FAULTY] <= frozen_from + 0.3
     assert np.isnan(np.delete(repaired.detected_at, FAULTY)).all()
     assert raw.odometry_error[-1] > 1.0                           # a quarter of the wheels' information lost
