@@ -3,9 +3,9 @@ readers when the localization nodes are part of the graph.
 
 CPU = utime + stime from /proc/<pid>/stat, sampled every 0.2 s, over the run (the start-up
 excluded), as a percentage of one core and as CPU time per achieved control period. Realtime
-mode (the simulator's wall timer sets the pace), experiment_line, no probe and no bag, so the
-orchestrator's own share is only its start gate and a 1 Hz /diagnostics subscription that gives
-the real-time factor (simulated time in the simulator's diagnostics against their arrival).
+mode (the simulator's wall timer sets the pace), experiment_line on odom feedback, no probe and no
+bag, so the orchestrator's own share is only its start gate and a 1 Hz /diagnostics subscription
+that gives the real-time factor (simulated time in the simulator's diagnostics against their arrival).
 
 The readers runs: feedback = fused with 3, 8 and 32 readers (the thesis's three first, the rest on
 a ring), each calibrated first in a copy of config/ (./omniguide calibrate's code). The
@@ -119,8 +119,9 @@ def main() -> None:
         if by_rate and not deadline.allows(duration + 8):
             skipped.append(f"{rate} Hz")
             continue
-        run = measure([f"duration_s={duration}", "transient_s=1.0", f"controller.rate_hz={rate}"],
-                      out / f"rate_{rate}hz", duration)
+        # the loop alone, on dead reckoning (the scenario's fused default would add localization)
+        run = measure([f"duration_s={duration}", "transient_s=1.0", f"controller.rate_hz={rate}",
+                       "controller.feedback=odom"], out / f"rate_{rate}hz", duration)
         by_rate.append(run)
         print(f"[bench] cost at {rate} Hz: " + ", ".join(f"{n} {u['cpu_percent']}%" for n, u in run["per_node"].items()),
               flush=True)

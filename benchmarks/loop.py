@@ -21,6 +21,7 @@ import _common as common
 import _graph
 
 SCENARIO = "experiment_line"
+ODOM = "controller.feedback=odom"   # the loop alone: fused (the default) adds localization and its initialization
 RATES_HZ = (100, 200, 500, 1000)
 GRAPH_STARTUP_S = 8.0          # start, discovery, stop of one graph run (idle 2-core machine)
 
@@ -41,13 +42,13 @@ def main() -> None:
         if not deadline.allows(duration + GRAPH_STARTUP_S + lockstep_reserve):
             skipped.append(f"realtime {rate} Hz")
             continue
-        overrides = [f"duration_s={duration}", "transient_s=1.0", f"controller.rate_hz={rate}"]
+        overrides = [f"duration_s={duration}", "transient_s=1.0", f"controller.rate_hz={rate}", ODOM]
         run = _graph.run(SCENARIO, overrides, out / f"realtime_{rate}hz", "realtime", wall_limit_s=3 * duration + 10)
         realtime.append(run)
         loop = run.get("loop", {})
         print(f"[bench] realtime {rate} Hz: latency p50 {loop.get('latency_ms', {}).get('p50')} ms, "
               f"sim {loop.get('sim_rate_hz')} Hz, missed {loop.get('missed_periods')}", flush=True)
-    lockstep = _graph.run(SCENARIO, [f"duration_s={lock_duration}", "transient_s=1.0"], out / "lockstep_100hz",
+    lockstep = _graph.run(SCENARIO, [f"duration_s={lock_duration}", "transient_s=1.0", ODOM], out / "lockstep_100hz",
                           "lockstep", wall_limit_s=10 * lock_duration)
     results = {"scenario": SCENARIO, "realtime": realtime, "lockstep": lockstep, "skipped_for_time": skipped}
     lock_loop = lockstep.get("loop", {})

@@ -24,7 +24,8 @@ def test_goal_pose_is_reached_smoothly_within_the_limits(tmp_path, ros_domain, r
     from omniguide_ros.convert import odometry_to_state, yaw_to_quaternion
 
     params_file, _ = gh.scenario_params_file(
-        "via_points_example", tmp_path, [f"initial_pose=[{START[0]}, {START[1]}, {START[2]}]"],
+        # on dead reckoning from a known start: the goal in map is reachable without localization
+        "via_points_example", tmp_path, [f"initial_pose=[{START[0]}, {START[1]}, {START[2]}]", "controller.feedback=odom"],
         edits={"simulator": {"duration_s": 0.0, "autostart": False},
                "controller": {"scenario_file": "", "goal_speed_mps": SPEED_LIMIT, "goal_accel_mps2": 0.1}})
     with gh.quiet_domain(ros_domain) as domain, gh.Probe(domain, name="goal_pose_probe") as probe:

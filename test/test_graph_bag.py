@@ -1,6 +1,6 @@
 """The bag of a full-graph run: complete, consistent with each publisher's rate and counters, readable.
 
-One short lockstep run of ``experiment_via_points`` (every node of the graph as a separate
+One short lockstep run of ``experiment_via_points`` on dead reckoning (every node of the graph as a separate
 process, started by the orchestrator on this module's isolated DDS domain) records its bag with
 the orchestrator's BagRecorder. The run uses the shipped config/ except for the bridge's
 watchdog, raised to the simulator's lockstep timeout (see config_with_lockstep_watchdog). The tests check, from the bag alone plus what the nodes say
@@ -38,6 +38,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SCENARIO = "experiment_via_points"
 DURATION_S = 15.0
+# Dead reckoning from the known start: the loop's topics alone (the fused default adds localization
+# and its 48 s initialization, checked by the fused_graph benchmark and test_timing_faults).
+OVERRIDES = [f"duration_s={DURATION_S:g}", "controller.feedback=odom"]
 PERIOD_NS = 10_000_000                  # the 100 Hz control period
 PERIODS = int(round(DURATION_S * 1e9 / PERIOD_NS))   # the simulator's final 'periods' counter
 RUN_TIMEOUT_S = 150.0
@@ -95,7 +98,7 @@ def active_graph_nodes() -> list[str]:
     """The nodes this run's parameters do not disable (``enabled: false``: localization without fused feedback)."""
     from omniguide_cli import orchestrate
     from omniguide_core.scenario import load_scenario
-    scenario = load_scenario(SCENARIO, [f"duration_s={DURATION_S:g}"])
+    scenario = load_scenario(SCENARIO, OVERRIDES)
     params = orchestrate.build_run_params(scenario, Path("scenario.yaml"), "lockstep")
     return [n for n in graph_nodes() if params.get(n, {}).get("enabled", True) is not False]
 
@@ -151,7 +154,7 @@ def run(ros_domain, tmp_path_factory):
         patch.setenv("OMNIGUIDE_CONFIG_DIR", str(config))
         patch.setenv("MPLBACKEND", "Agg")
         with wall_clock_bound(RUN_TIMEOUT_S, f"graph run of {SCENARIO}"):
-            metrics, _ = orchestrate.run_graph_scenario(SCENARIO, out, [f"duration_s={DURATION_S:g}"], record_bag=True)
+            metrics, _ = orchestrate.run_graph_scenario(SCENARIO, out, OVERRIDES, record_bag=True)
     codes = json.loads((out / "exit_codes.json").read_text())["exit_codes"]
     assert codes == {n: 0 for n in active_graph_nodes()}, f"exit codes {codes}; logs in {out / 'logs'}"
     messages = read_messages(out / "bag", None)

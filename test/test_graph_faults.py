@@ -102,7 +102,7 @@ def rig(ros_domain, ros_env, tmp_path_factory):
     from sensor_msgs.msg import JointState
     out = tmp_path_factory.mktemp("sopc_rig")
     params_file, params = gh.scenario_params_file(
-        "experiment_line", out, edits={"simulator": {"duration_s": 0.0, "autostart": False}})
+        "experiment_line", out, ["controller.feedback=odom"], edits={"simulator": {"duration_s": 0.0, "autostart": False}})
     assert params["bridge"]["voltage_limit"] == VOLTAGE_LIMIT
     with gh.quiet_domain(ros_domain) as domain, gh.Probe(domain) as probe:
         env = dict(ros_env, ROS_DOMAIN_ID=str(domain))
@@ -278,7 +278,7 @@ def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_wi
     from omniguide_ros.convert import odometry_to_state
     # Start on the line's reference so the robot cruises at 0.2 m/s when the controller dies.
     params_file, params = gh.scenario_params_file(
-        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1"],
+        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1", "controller.feedback=odom"],
         edits={"simulator": {"duration_s": 0.0, "autostart": False}})
     assert params["bridge"]["watchdog_timeout_ms"] == 100
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \

@@ -33,6 +33,7 @@ def test_the_run_waits_for_an_initial_pose_only_when_it_initializes(feedback, in
 
 def test_a_scenario_without_a_controller_section_runs_fused(tmp_path):
     path = tmp_path / "bare.yaml"
-    path.write_text("duration_s: 10.0\ninitial_pose: [3.6, 4.0, 0.0]\ntrajectory: {type: regulation, goal: [3.8, 4.0, 0.0]}\n")
+    path.write_text("duration_s: 10.0\ninitial_pose: [3.6, 4.0, 0.0]\n"
+                    "trajectory: {type: regulation, goal: [3.8, 4.0, 0.0]}\n")
     params = orchestrate.build_run_params(load_scenario(path), path, "lockstep")
     assert params["controller"]["feedback"] == "fused" and params["controller"]["wait_for_initial_pose"] is True

@@ -5,7 +5,8 @@
   thesis's three true positions, many trials, with the benchmark's emulated readers and calibration
   (benchmarks/localization.py);
 * Figs. 3.10-3.13 (3.5.7), on the node graph: ``experiment_line`` and ``experiment_via_points`` run
-  by the orchestrator with their scenario's own feedback, plotted from the bags.
+  by the orchestrator on dead reckoning from the known start (``controller.feedback=odom``, as the
+  thesis's experiments ran; the scenarios' own default is fused), plotted from the bags.
 
 Writes docs/figures/fig2_9_pose_init.png, fig3_10_line_snapshots.png, fig3_11_line_histories.png,
 fig3_12_via_points_path.png, fig3_13_via_points_histories.png and thesis_experiments.md, one
@@ -40,6 +41,7 @@ READING_PERIOD_S = 0.2            # 5 Hz per reader, the scenarios' zigbee.rate_
 SHADOWING_DB = 4.0                # the scenarios' and the emulator's default
 THESIS_TABLES = {"experiment_line": ("Table 3.2", 8.874, 4.223), "experiment_via_points": ("Table 3.3", 9.248, 5.086)}
 STATS_FILE = "thesis_experiments.json"
+THESIS_FEEDBACK = ["controller.feedback=odom"]   # the thesis's experiments ran on dead reckoning
 
 
 def _benchmark():
@@ -149,7 +151,7 @@ def graph_record(scenario: str, run_dir: Path, reuse: bool) -> tuple[RunRecord, 
     bag = run_dir / "bag"
     if not (reuse and bag.exists()):
         from .orchestrate import run_graph_scenario
-        run_graph_scenario(scenario, run_dir)
+        run_graph_scenario(scenario, run_dir, THESIS_FEEDBACK)
     info = read_run_info(bag)
     return record_from_bag(bag, info), info["scenario"]
 

@@ -68,6 +68,7 @@ ANSWER_TIMEOUT_S = 10.0
 COUNTERS_TIMEOUT_S = 6.0          # /diagnostics comes at 1 Hz
 SCENARIO = "experiment_line"
 FUSED = ["controller.feedback=fused"]   # the localization nodes get their parameters only in a fused run
+ODOM = ["controller.feedback=odom"]     # the simulator's and the bridge's runs: no localization, no initialization
 GOOD_VOLTS = [2.0, 2.0, 2.0, 2.0]       # every wheel the same way: the robot turns
 POSE = (3.0, 5.0, 0.3)            # among the thesis's readers [m, m, rad]
 STATUS = {"simulator": "omniguide_sim", "bridge": "omniguide_fpga_bridge", "controller": "omniguide_control",
@@ -358,8 +359,8 @@ def simulator_run(ros_env, tmp_path_factory) -> Run:
     from sensor_msgs.msg import JointState
     out = tmp_path_factory.mktemp("simulator")
     # No timeout while the batteries run: a missed period would mean an answer was lost.
-    params_file, _ = params_for(out, edits={"simulator": {"autostart": False, "duration_s": 0.0,
-                                                          "lockstep_timeout_s": 30.0}})
+    params_file, _ = params_for(out, ODOM, edits={"simulator": {"autostart": False, "duration_s": 0.0,
+                                                                "lockstep_timeout_s": 30.0}})
     began = time.monotonic()
     outputs = {"/sim/wheel_states": JointState, "/sim/ground_truth": Odometry, "/clock": Clock}
     with rig(ros_env, out, ["simulator"], params_file, outputs, {}) as r:
@@ -396,7 +397,7 @@ def bridge_run(ros_env, tmp_path_factory) -> Run:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool
     out = tmp_path_factory.mktemp("bridge")
-    params_file, _ = params_for(out, edits={"bridge": {"tcp_enabled": False}})
+    params_file, _ = params_for(out, ODOM, edits={"bridge": {"tcp_enabled": False}})
     began = time.monotonic()
     outputs = {"/wheel_states": JointState, "/odom": Odometry, "/sim/motor_voltage": JointState,
                "/sim/wheel_brake": Bool}

@@ -1,7 +1,8 @@
 """The orchestrator under signals and node deaths.
 
-* a: ``omniguide scenario run experiment_line`` as users start it (a subprocess), sent SIGINT or
-  SIGTERM a few simulated seconds into the run: it exits with the interrupted code, every node
+* a: ``omniguide scenario run experiment_line --set controller.feedback=odom`` as users start it (a
+  subprocess; dead reckoning, so the robot moves from period 0 without a pose initialization), sent
+  SIGINT or SIGTERM a few simulated seconds into the run: it exits with the interrupted code, every node
   exits 0 without a traceback within STOP_GRACE_S, and the bag is finalized (no recovery
   needed) and holds the control loop gap-free from period 0 to the signal, and not much after.
   The sim time at the signal is the last /clock a probe node of the test had received.
@@ -34,6 +35,7 @@ from omniguide_cli import orchestrate  # noqa: E402
 pytestmark = [pytest.mark.ros]
 
 SCENARIO = "experiment_line"
+ODOM = ["--set", "controller.feedback=odom"]   # the thesis's dead reckoning: the robot moves from the start
 GRAPH_UP_TIMEOUT_S = 60.0
 SIGNAL_AT_SIM_S = 3.0          # the run is well under way (the robot accelerates onto the line)
 SIM_REACHES_TIMEOUT_S = 30.0
@@ -89,7 +91,8 @@ def child_pids(pid: int) -> list[int]:
 
 
 class Orchestrator:
-    """``python -m omniguide_cli scenario run SCENARIO --out OUT`` with stdout and stderr in files."""
+    """``python -m omniguide_cli scenario run SCENARIO --set controller.feedback=odom --out OUT``, its
+    stdout and stderr in files."""
 
     def __init__(self, env: dict[str, str], out: Path) -> None:
         self.out = out
@@ -97,7 +100,7 @@ class Orchestrator:
         self.stderr_path = out.parent / f"{out.name}.stderr"
         with open(self.stdout_path, "wb") as stdout, open(self.stderr_path, "wb") as stderr:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "omniguide_cli", "scenario", "run", SCENARIO, "--out", str(out)],
+                [sys.executable, "-m", "omniguide_cli", "scenario", "run", SCENARIO, *ODOM, "--out", str(out)],
                 env=env, stdout=stdout, stderr=stderr)
 
     def __enter__(self) -> "Orchestrator":
