@@ -13,6 +13,7 @@ simulator:
     duration_s: 0.0             # 0 = run until stopped
     lockstep_resend_s: 1.0      # re-publish period k if unanswered (wall seconds): only a first message lost to discovery needs it
     lockstep_timeout_s: 2.0     # then apply 0 V and count a missed period (the first period waits up to 30 s: start-up)
+    command_timeout_s: 0.5      # realtime: no /sim/motor_voltage this long (wall s; the bridge is dead) -> 0 V and the brakes, counted
     autostart: true             # false = wait for ~/start (std_srvs/Trigger)
     start_delay_s: 0.5
     gui: false

@@ -8,7 +8,10 @@ for evaluation only) and /clock. Two modes:
   If the answer does not come, period k is re-published after ``lockstep_resend_s`` (discovery can
   lose a first message) and after ``lockstep_timeout_s`` the sim applies 0 V and counts a missed
   period, so a dead controller never hangs the simulation.
-* realtime: a wall timer steps the physics at ``real_time_factor`` with the latest voltages.
+* realtime: a wall timer steps the physics at ``real_time_factor`` with the latest voltages; a
+  period stepped on a voltage older than itself is counted (late_voltage_periods). If no voltage
+  comes for ``command_timeout_s`` (the bridge, the SoPC, is dead) the motor drivers drop to 0 V and
+  the fail-safe brakes hold, as a real amplifier's enable watchdog does, until voltages return.
 """
 from __future__ import annotations
 
@@ -56,12 +59,16 @@ class SimulatorNode(Node):
         self.plant.reset(np.asarray(p["initial_pose"], dtype=float))
         self.bursts = _parse_bursts(p["slip_bursts"])
         self.voltage = np.zeros(4)
+        self.voltage_stamp: float | None = None
+        self.last_voltage_wall: float | None = None
+        self.command_timed_out = False
+        self.bridge_brake = False
         self.period_index = 0
         self.awaiting_since: float | None = None
         self.last_publish_wall = 0.0
         self.finished = False
         self.counters = {"periods": 0, "missed_periods": 0, "resends": 0, "rejected_voltages": 0,
-                         "brake_applications": 0}
+                         "brake_applications": 0, "late_voltage_periods": 0, "command_timeouts": 0}
 
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
         self.pub_wheels = self.create_publisher(JointState, "/sim/wheel_states", RELIABLE)
@@ -160,6 +167,12 @@ class SimulatorNode(Node):
         if np.any(np.abs(voltage) > limit):
             tally(self.counters, "clamped_voltages")   # the amplifier's rails
         self.voltage = np.clip(voltage, -limit, limit)
+        self.voltage_stamp = stamp
+        self.last_voltage_wall = time.monotonic()
+        if self.command_timed_out:
+            self.command_timed_out = False
+            self.get_logger().info("/sim/motor_voltage back: the motor drivers follow it again")
+            self.apply_brake()
         if not lockstep or self.finished or self.awaiting_since is None:
             return
         if abs(stamp - self.sim_time) > 0.25 * self.period:
@@ -168,10 +181,30 @@ class SimulatorNode(Node):
         self.advance(self.voltage)
 
     def on_brake(self, msg: Bool) -> None:
-        if msg.data != self.plant.brake_applied:
-            self.counters["brake_applications"] += int(msg.data)
-            self.get_logger().warn("wheel brakes applied" if msg.data else "wheel brakes released")
-        self.plant.set_brake(msg.data)
+        self.bridge_brake = bool(msg.data)
+        self.apply_brake()
+
+    def apply_brake(self) -> None:
+        """The brakes hold while the bridge commands them or while its voltages have timed out."""
+        brake = self.bridge_brake or self.command_timed_out
+        if brake != self.plant.brake_applied:
+            self.counters["brake_applications"] += int(brake)
+            self.get_logger().warn("wheel brakes applied" if brake else "wheel brakes released")
+        self.plant.set_brake(brake)
+
+    def check_command_timeout(self) -> None:
+        """Realtime: no motor voltage for command_timeout_s (armed by the first): 0 V and the brakes."""
+        if self.command_timed_out or self.last_voltage_wall is None:
+            return
+        silent_s = time.monotonic() - self.last_voltage_wall
+        if silent_s <= self.p["command_timeout_s"]:
+            return
+        self.command_timed_out = True
+        self.counters["command_timeouts"] += 1
+        self.voltage = np.zeros(4)
+        self.get_logger().error(f"no /sim/motor_voltage for {silent_s:.2f} s (command_timeout_s "
+                                f"{self.p['command_timeout_s']:g}): motor drivers at 0 V, brakes applied")
+        self.apply_brake()
 
     def lockstep_watch(self) -> None:
         if self.finished:
@@ -208,8 +241,11 @@ class SimulatorNode(Node):
             self.publish_period()
             self.awaiting_since = self.realtime_origin = time.monotonic()
             return
+        self.check_command_timeout()
         due = int((time.monotonic() - self.realtime_origin) * self.p["real_time_factor"] / self.period)
         for _ in range(min(due - self.period_index, MAX_CATCH_UP_PERIODS)):
+            if self.voltage_stamp is not None and self.voltage_stamp < self.sim_time - 0.25 * self.period:
+                self.counters["late_voltage_periods"] += 1   # this period's answer has not come (yet)
             self.advance(self.voltage)
             if self.finished:
                 return
@@ -220,6 +256,9 @@ class SimulatorNode(Node):
         if self.counters["missed_periods"]:
             status.level = DiagnosticStatus.WARN
             status.message += f", {self.counters['missed_periods']} missed periods"
+        if self.command_timed_out:
+            status.level = DiagnosticStatus.ERROR
+            status.message += ", no motor voltage: 0 V and brakes (command timeout)"
         values = {**self.counters, "brake_applied": self.plant.brake_applied}
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
