@@ -6,6 +6,8 @@
 | simulator | bridge flags it (FAULT_FLAGS.SIM_TIMEOUT, /diagnostics ERROR), controller flags its feedback timeout, both keep running; a restarted simulator (time jumps back to 0) is followed: encoders and odometry start over, the loop closes again | test_a_… |
 | localizer (loose mode) | the EKF predicts only and says so; it is back to "ok" soon after a restarted localizer sends fixes again, its error bounded | test_b_… |
 | EKF | the controller stops driving on the stale pose: feedback timeout, 0 V, the watchdog's brakes, < 1 cm/s | test_b_… |
+| ZigBee emulator (fused, tight) | the EKF predicts only and says so, its covariance grows every period; the orchestrator's restart policy starts the emulator again and the EKF is back to "ok", its covariance shrinking | test_c_… |
+| bridge (realtime) | the simulator's motor drivers time out (command_timeout_s): 0 V and the brakes, counted; < 1 cm/s within 2 s; the controller flags its feedback timeout | test_d_… |
 
 Measured numbers are printed (pytest -s) with the prefix "[deaths]".
 """
@@ -216,3 +218,151 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
     assert "silent for more than" in controller_log and "brakes applied" in bridge_log
     assert v_at_kill > 0.1 and stopped_after <= 2.0
     assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= ekf_killed_sim + 2.0)
+
+
+# ------------------------------------------------------------------------------------------
+# c: the ZigBee reader emulator dies on a fused run; the orchestrator's restart policy brings it back
+# ------------------------------------------------------------------------------------------
+
+def _position_std(msg) -> float:
+    """The fused estimate's position std: sqrt of the x and y variances summed."""
+    return math.sqrt(msg.pose.covariance[0] + msg.pose.covariance[7])
+
+
+def _pose_covariance_det(msg) -> float:
+    """det of the (x, y, yaw) block of the pose covariance: the filter's det P."""
+    index = [0, 1, 5]
+    return float(np.linalg.det(np.asarray(msg.pose.covariance).reshape(6, 6)[np.ix_(index, index)]))
+
+
+def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until_the_restarted_one_reads(
+        private_domain_env, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    start = [1.0, 4.0, 0.7853982]   # inside the thesis's readers' triangle
+    params_file, params = gh.scenario_params_file(
+        "experiment_line", tmp_path, [f"initial_pose={start}", "transient_s=1", "controller.feedback=fused"],
+        edits={"simulator": {"duration_s": 0.0},
+               "controller": {"wait_for_initial_pose": False},
+               "localizer": {"auto_initialize": False},
+               "ekf": {"require_initial_pose": False, "initial_pose_guess": start,
+                       "initial_std_guess": [0.05, 0.05, 0.02]}})
+    zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
+    names = ["simulator", "bridge", "controller", "zigbee_emulator", "ekf"]
+    with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
+            gh.Probe(domain, name="deaths_probe_c") as probe:
+        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        for topic, msg_type in (("/wheel_cmd", JointState), ("/odometry/filtered", Odometry),
+                                ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
+            probe.record(topic, msg_type)
+        with gh.Nodes(tmp_path, params_file, env, names) as nodes:
+            nodes.graph.restart_policy = "restart"   # what `--restart-policy restart` gives the orchestrator
+
+            def ekf_status(since_wall: float = 0.0) -> str:
+                status = _diag_status(probe, "omniguide_localization: ekf", since_wall)
+                return status.message if status is not None else ""
+
+            _start(probe, nodes, names)
+            gh.wait_for(lambda: gh.sim_time(probe) >= 8.0 and ekf_status().startswith("ok"), 90.0,
+                        "sim time 8 s, the EKF fusing")
+            killed_wall = _kill(nodes, "zigbee_emulator")
+            killed_sim = gh.sim_time(probe)
+            gh.wait_for(lambda: ekf_status(killed_wall) == "predict-only (zigbee timeout)", 60.0,
+                        "the EKF predicts only")
+            predict_only_sim = gh.sim_time(probe)
+            gh.wait_for(lambda: gh.sim_time(probe) >= predict_only_sim + 3.0, 60.0, "3 s of predicting")
+            restarted_sim = gh.sim_time(probe)
+            restarted_wall = time.monotonic()
+            nodes.graph.handle_deaths()             # the orchestrator's supervision step: restart it
+            assert nodes.alive("zigbee_emulator") and nodes.graph.nodes["zigbee_emulator"].restarts == 1
+            gh.wait_for(lambda: ekf_status(restarted_wall).startswith("ok"), 90.0, "the EKF fusing again")
+            back_sim = gh.sim_time(probe)
+            gh.wait_for(lambda: gh.sim_time(probe) >= back_sim + 10.0, 90.0, "10 s of fusing again")
+            nodes.assert_alive()
+            events = list(nodes.graph.events)
+    from omniguide_ros.convert import odometry_to_state
+    truth = {gh.stamp_s(m): odometry_to_state(m)[1] for _, m in probe.received("/sim/ground_truth")}
+    fused = {gh.stamp_s(m): m for _, m in probe.received("/odometry/filtered")}
+    std = {t: _position_std(m) for t, m in fused.items()}
+    error = {t: float(np.hypot(*(odometry_to_state(m)[1][:2] - truth[t][:2]))) for t, m in fused.items() if t in truth}
+
+    def at(series: dict, t: float) -> float:
+        return series[min(series, key=lambda s: abs(s - t))]
+
+    def worst(series: dict, t0: float, t1: float) -> float:
+        return max(v for t, v in series.items() if t0 <= t <= t1)
+
+    # det F = 1: with nothing fused every prediction multiplies det P by more than 1. The position
+    # variance alone may dip while a correlated heading error unwinds (test_sensor_faults saw it too).
+    det = {t: _pose_covariance_det(m) for t, m in fused.items()}
+    predicting = sorted(t for t in det if predict_only_sim <= t <= restarted_sim)
+    growth = [det[b] > det[a] for a, b in zip(predicting, predicting[1:])]
+    std_kill, std_restart, std_back = at(std, killed_sim), at(std, restarted_sim), at(std, back_sim + 10.0)
+    det_kill, det_restart, det_back = at(det, killed_sim), at(det, restarted_sim), at(det, back_sim + 10.0)
+    report(f"c zigbee emulator killed at sim {killed_sim:.2f} s; EKF predict-only by {predict_only_sim:.2f} s "
+           f"(zigbee_timeout_s {zigbee_timeout_s:g}); position std {std_kill * 100:.1f} cm at the kill, "
+           f"{std_restart * 100:.1f} cm at the restart, det P x{det_restart / det_kill:.2f} (growing in {sum(growth)} "
+           f"of {len(growth)} predicted periods); restarted at {restarted_sim:.2f} s, EKF ok at {back_sim:.2f} s, "
+           f"std {std_back * 100:.1f} cm and det P x{det_back / det_restart:.3f} 10 s later; "
+           f"error max {worst(error, killed_sim - 5.0, killed_sim) * 100:.1f} cm in the 5 s before the kill, "
+           f"{worst(error, killed_sim, back_sim) * 100:.1f} cm until ok, {at(error, restarted_sim) * 100:.1f} cm "
+           f"at the restart, {worst(error, back_sim + 5.0, back_sim + 10.0) * 100:.1f} cm 5-10 s after ok; "
+           f"events {events}")
+    assert predict_only_sim - killed_sim <= zigbee_timeout_s + 2.0   # the timeout plus a diagnostics period
+    assert len(predicting) > 200 and all(growth), "det P grows every period while predicting"
+    assert det_restart > 1.5 * det_kill
+    assert any("restarting zigbee_emulator (#1)" in e for e in events)
+    assert back_sim - restarted_sim <= 30.0
+    assert det_back < det_restart and std_back < std_restart
+    # Odometry alone is good on this line: the error need not grow while predicting, and fusing
+    # again brings it back to the readers' noise level, not below it.
+    assert worst(error, killed_sim, back_sim + 10.0) < 0.3
+
+
+# ------------------------------------------------------------------------------------------
+# d: the bridge (the SoPC) dies in realtime: the motor drivers must not keep driving
+# ------------------------------------------------------------------------------------------
+
+def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_brakes(private_domain_env, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    params_file, params = gh.scenario_params_file(
+        "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1",
+                                      "controller.feedback=odom"],
+        mode="realtime", edits={"simulator": {"duration_s": 0.0}})
+    command_timeout_s = params["simulator"]["command_timeout_s"]
+    names = ["simulator", "bridge", "controller"]
+    with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
+            gh.Probe(domain, name="deaths_probe_d") as probe:
+        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        for topic, msg_type in (("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
+            probe.record(topic, msg_type)
+        with gh.Nodes(tmp_path, params_file, env, names) as nodes:
+            _start(probe, nodes, names)
+            gh.wait_for(lambda: gh.sim_time(probe) >= 4.0, 30.0, "sim time 4 s")
+            killed_wall = _kill(nodes, "bridge")
+            killed_sim = gh.sim_time(probe)   # at most: the probe may lag, so the stop is not flattered
+            gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", killed_wall)) is not None
+                        and s.message.startswith("feedback timeout"), 10.0, "the controller's feedback timeout")
+            gh.wait_for(lambda: gh.sim_time(probe) >= killed_sim + 3.0, 30.0, "3 s of sim after the bridge died")
+            settled_wall = time.monotonic()
+            sim_status = gh.wait_for(lambda: _diag_status(probe, "omniguide_sim:", settled_wall), 5.0,
+                                     "the simulator's diagnostics")
+            assert nodes.alive("simulator") and nodes.alive("controller")
+            sim_log, controller_log = nodes.log("simulator"), nodes.log("controller")
+    sim_values = {kv.key: kv.value for kv in sim_status.values}
+    speeds = {gh.stamp_s(m): _speed(m) for _, m in probe.received("/sim/ground_truth")}
+    v_at_kill = speeds[min(speeds, key=lambda t: abs(t - killed_sim))]
+    stopped = [t for t in sorted(speeds) if t > killed_sim and speeds[t] < STOPPED_M_S]
+    stopped_after = stopped[0] - killed_sim if stopped else math.inf
+    report(f"d bridge killed at sim {killed_sim:.2f} s at {v_at_kill:.3f} m/s: below 1 cm/s {stopped_after:.2f} s "
+           f"(sim) later (command_timeout_s {command_timeout_s:g}); simulator: {sim_status.message}, "
+           f"command_timeouts {sim_values['command_timeouts']}, brake_applied {sim_values['brake_applied']}")
+    assert v_at_kill > 0.15
+    assert stopped_after <= 2.0
+    assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= killed_sim + 2.0)
+    assert sim_values["command_timeouts"] == "1" and sim_values["brake_applied"] == "True"
+    assert "command timeout" in sim_status.message and "no /sim/motor_voltage" in sim_log
+    assert "silent for more than" in controller_log
