@@ -5,6 +5,8 @@ counts -> 18-bit QEP registers -> unwrapped counts -> wheel angle and speed -> d
 (2.14) -> /wheel_states (decoded) and /odom. A channel that stops counting while its motor is driven
 and the other three wheels turn latches FAULT_ENCODER_FROZEN (the core's EncoderFreezeDetector); its
 speed then comes from the other three (four omni wheels have one redundant), so /odom stays usable.
+A wheel spinning faster than the DAC voltages can turn the wheels of a rolling robot, or wheel speeds
+no rigid motion explains, set FAULT_WHEEL_SLIP while the slip lasts (the core's WheelSlipDetector).
 
 Command side (/wheel_cmd, volts): refused when malformed or not finite (counted in
 REJECTED_COMMANDS), else 12-bit DAC codes (clamped, saturation flagged) -> DAC registers -> the
@@ -35,6 +37,7 @@ from omniguide_core.params import RobotParams
 from omniguide_core.stamps import StampOrder, order_of
 from omniguide_core.sopc import (ControlBit, DacCodec, EncoderFreezeDetector, Fault, QepUnwrapper, RegisterMap,
                                  WheelVelocityEstimator, counts_to_wheel_angle, shaft_angle_to_counts)
+from omniguide_core.wheel_slip import WheelSlipDetector
 from omniguide_ros.convert import (WHEEL_NAMES, RejectedMessage, bounded_vector, check_stamp, clock_now_s,
                                    finite_vector, make_joint_state, make_odometry, tally, time_to_sec)
 from omniguide_ros.params import declare_and_read
@@ -70,7 +73,7 @@ class BridgeNode(Node):
         self.last_tick = time.monotonic()
         self.counters = {"periods": 0, "commands": 0, "rejected_commands": 0, "rejected_wheel_states": 0,
                          "watchdog_trips": 0, "saturated_commands": 0, "brake_applications": 0,
-                         "late_wheel_states": 0, "time_jumps_back": 0, "sim_timeouts": 0}
+                         "late_wheel_states": 0, "time_jumps_back": 0, "sim_timeouts": 0, "wheel_slips": 0}
 
         self.pub_motor = self.create_publisher(JointState, "/sim/motor_voltage", RELIABLE)
         self.pub_brake = self.create_publisher(Bool, "/sim/wheel_brake", LATCHED)
@@ -101,6 +104,10 @@ class BridgeNode(Node):
                                      position_variance_per_metre=p["position_variance_per_metre"],
                                      heading_variance_per_metre=p["heading_variance_per_metre"],
                                      heading_variance_per_radian=p["heading_variance_per_radian"])
+        self.slip_watch = WheelSlipDetector(self.params, p["control_rate_hz"], window_s=p["slip_window_s"],
+                                            accel_margin=p["slip_accel_margin"], residual=p["slip_residual"],
+                                            confirm_s=p["slip_confirm_s"],
+                                            residual_confirm_s=p["slip_residual_confirm_s"])
         self.last_wheel_stamp = None           # the period the sim waits on (lockstep)
         self.last_wheel_msg_stamp = None
         self.answered_stamp = None             # the last period a voltage was sent for
@@ -142,6 +149,7 @@ class BridgeNode(Node):
             raw = [self.registers.read(self.registers.offset_of(f"QEP{i}")) for i in range(4)]
         unwrapped = np.array([u.update(r) for u, r in zip(self.unwrapper, raw)], dtype=np.int64)
         omega = self.watch_encoders(unwrapped, self.velocity.update(unwrapped))
+        self.watch_slip(omega)
         dt = self.period if self.last_wheel_stamp is None else stamp - self.last_wheel_stamp
         pose = self.odometry.update(omega, dt)
         self.last_wheel_stamp = stamp
@@ -159,16 +167,33 @@ class BridgeNode(Node):
     def watch_encoders(self, unwrapped: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """FAULT_FLAGS.ENCODER_FROZEN while a QEP channel is frozen (the core's EncoderFreezeDetector);
         the frozen wheel's speed from the other three, so the odometry stays usable."""
+        frozen_before = self.encoder_watch.frozen.copy()
         with self.lock:
-            volts = self.dac.code_to_voltage(np.asarray(self.registers.dac_output_codes()))
-            newly = self.encoder_watch.update(unwrapped, volts)
+            newly = self.encoder_watch.update(unwrapped, self.dac_volts())
             if self.encoder_watch.frozen.any():
                 self.registers.set_fault(Fault.ENCODER_FROZEN)   # raised again after a CLEAR_FAULTS while it lasts
         for channel in newly:
             self.counters["encoder_freezes"] = self.counters.get("encoder_freezes", 0) + 1
             self.get_logger().error(f"QEP{channel} frozen: no count for {self.encoder_watch.periods} periods while "
                                     f"driven and the other wheels turn; its speed now comes from the other three")
+        if not np.array_equal(frozen_before, self.encoder_watch.frozen):
+            self.slip_watch.reset()    # a wheel's speed changed source: that step is no acceleration
         return self.encoder_watch.repair(omega)
+
+    def watch_slip(self, omega: np.ndarray) -> None:
+        """FAULT_FLAGS.WHEEL_SLIP while the core's WheelSlipDetector says a wheel slips (not latched)."""
+        with self.lock:
+            started = self.slip_watch.update(omega, self.dac_volts())
+            self.registers.set_wheel_slip(self.slip_watch.slipping)
+        if started:
+            self.counters["wheel_slips"] += 1
+            self.get_logger().warn(f"wheel slip: speeds {np.round(omega, 2).tolist()} rad/s, beyond rolling "
+                                   f"{np.round(self.slip_watch.outrun, 2).tolist()}, residual "
+                                   f"{self.slip_watch.residual:.2f} rad/s", throttle_duration_sec=1.0)
+
+    def dac_volts(self) -> np.ndarray:
+        """The voltages the DACs drive now (the last period's command): call with the lock held."""
+        return self.dac.code_to_voltage(np.asarray(self.registers.dac_output_codes()))
 
     def republish_for_resend(self) -> None:
         """The sim re-sent the period it waits on: repeat our outputs so the chain answers again."""
@@ -271,6 +296,7 @@ class BridgeNode(Node):
         values = {**self.counters, "fault_flags": int(faults), "rejected_register": rejected,
                   "sim_silent": self.sim_silent}
         values["frozen_encoders"] = np.flatnonzero(self.encoder_watch.frozen).tolist()
+        values["wheel_slip"] = self.slip_watch.slipping
         if self.server is not None:
             values["tcp_address"] = f"{self.server.address[0]}:{self.server.address[1]}"
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]

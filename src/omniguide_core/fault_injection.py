@@ -371,8 +371,11 @@ def encoder_run(route: Route, params: RobotParams, frozen_channel: Optional[int]
         register = counts
         unwrapped = np.array([u.update(int(c)) for u, c in zip(unwrappers, counts)], dtype=np.int64)
         omega = velocity.update(unwrapped)
+        frozen_before = detector.frozen.copy()
         for channel in detector.update(unwrapped, route.voltage[k]):
             detected_at[channel] = t if np.isnan(detected_at[channel]) else detected_at[channel]
+        if repair and not np.array_equal(frozen_before, detector.frozen):
+            slip.reset()               # a wheel's speed changed source: that step is no acceleration
         if repair:
             omega = detector.repair(omega)
         slip_starts[k] = slip.update(omega, route.voltage[k - 1] if k else np.zeros(4))

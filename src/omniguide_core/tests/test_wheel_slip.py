@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from omniguide_core.dynamics import OmniDynamics
-from omniguide_core.fault_injection import SlipBurst, encoder_run, plant_route, scenario_route
+from omniguide_core.fault_injection import Route, SlipBurst, encoder_run, plant_route, scenario_route
 from omniguide_core.kinematics import body_twist_from_world_velocity, wheel_speeds_from_body_twist
 from omniguide_core.motor import drive_torque
 from omniguide_core.params import RobotParams
@@ -133,6 +133,17 @@ def test_a_frozen_encoder_channel_is_not_taken_for_slip(via_points):
     until the freeze detector replaces the channel, 0.19 s, shorter than residual_confirm_s."""
     run = encoder_run(via_points, PARAMS, frozen_channel=1, frozen_from=20.0)
     assert 20.0 < run.detected_at[1] < 20.3
+    assert run.slipping.sum() == 0
+
+
+def test_the_frozen_channels_speed_coming_back_from_the_other_three_is_not_a_spin_up():
+    """The repair puts a frozen wheel's speed back from 0 to 3 rad/s in one period: the detector
+    starts over rather than take that step for an acceleration."""
+    n = 100
+    omega = np.tile([2.0, 3.0, 4.0, 3.0], (n, 1))        # w0 - w1 + w2 - w3 = 0: rolling
+    route = Route(np.arange(n) * 0.01, np.zeros((n, 3)), omega, np.tile([5.0, 6.0, 7.0, 6.0], (n, 1)))
+    run = encoder_run(route, PARAMS, frozen_channel=1, frozen_from=0.3)
+    assert 0.3 < run.detected_at[1] < 0.6
     assert run.slipping.sum() == 0
 
 
