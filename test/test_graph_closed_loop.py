@@ -24,6 +24,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 EXPERIMENTS = ["experiment_line", "experiment_via_points"]
 THESIS_MEAN_CM = {"experiment_line": 8.874, "experiment_via_points": 9.248}   # Tables 3.2 and 3.3
 NODES = ("simulator", "bridge", "controller")   # the loop; the graph may hold more (localization)
+# The loop's own tests run on dead reckoning from the known start, as the thesis's experiments did
+# (the scenarios' fused default would add the 48 s pose initialization and test localization).
+ODOM = ("controller.feedback=odom",)
 TRUTH = ("controller.feedback=truth",)
 SHORT_RUN = ("duration_s=8", "transient_s=2")   # the determinism runs: catch-up at 24 V included
 WEAK_MOTORS = ("plant.k=0.009",)                  # 40 % below the nominal 0.015 Nm/V
@@ -102,7 +105,7 @@ def close(a: float, b: float, absolute: float, relative: float = RELATIVE_TOLERA
 # ----------------------------------------------------------------------------------------- a
 @pytest.mark.parametrize("scenario", EXPERIMENTS)
 def test_a_dead_reckoning_feedback_tracks_within_1cm(graph_run, scenario):
-    metrics, _ = graph_run(scenario)
+    metrics, _ = graph_run(scenario, *ODOM)
     tracking, control = metrics["tracking"], metrics["control"]
     report(f"a {scenario}: vs_feedback_mean_cm {tracking['vs_feedback_mean_cm']:.4f}, mean_cm (ground truth) "
            f"{tracking['mean_cm']:.4f} (thesis {THESIS_MEAN_CM[scenario]}), std_cm {tracking['std_cm']:.4f}, "
@@ -132,7 +135,7 @@ def test_b_ground_truth_feedback_tracks_within_1cm(graph_run, scenario):
 
 
 # ----------------------------------------------------------------------------------------- c
-@pytest.mark.parametrize("feedback", [(), TRUTH], ids=["odom", "truth"])
+@pytest.mark.parametrize("feedback", [ODOM, TRUTH], ids=["odom", "truth"])
 @pytest.mark.parametrize("scenario", EXPERIMENTS)
 def test_c_graph_agrees_with_the_core_model_runner(graph_run, model_run, scenario, feedback):
     graph, _ = graph_run(scenario, *feedback)
@@ -145,7 +148,7 @@ def test_c_graph_agrees_with_the_core_model_runner(graph_run, model_run, scenari
     rows.append(("beta_hat_final", g_beta, m_beta, close(g_beta, m_beta, 0.0)))
     g_sat, m_sat = graph["control"]["saturated_fraction"], model["control"]["saturated_fraction"]
     rows.append(("saturated_fraction", g_sat, m_sat, close(g_sat, m_sat, 0.02)))
-    report(f"c {scenario} {list(feedback) or ['odom']}: " +
+    report(f"c {scenario} {list(feedback)}: " +
            ", ".join(f"{key} graph {g:.4g} model {m:.4g}" for key, g, m, _ in rows))
     assert graph["tracking"]["n_samples"] == model["tracking"]["n_samples"] + 1   # + the final state
     assert [key for key, *_, ok in rows if not ok] == []
@@ -153,8 +156,8 @@ def test_c_graph_agrees_with_the_core_model_runner(graph_run, model_run, scenari
 
 # ----------------------------------------------------------------------------------------- d
 def test_d_lockstep_runs_with_one_seed_are_identical(graph_run):
-    first, first_out = graph_run("experiment_line", *SHORT_RUN)
-    second, second_out = graph_run("experiment_line", *SHORT_RUN, repeat=1)
+    first, first_out = graph_run("experiment_line", *ODOM, *SHORT_RUN)
+    second, second_out = graph_run("experiment_line", *ODOM, *SHORT_RUN, repeat=1)
     # Lockstep is deterministic as long as the controller answers every period before the
     # bridge's 100 ms wall-clock watchdog gives it 0 V: say so if the machine was too loaded.
     for out in (first_out, second_out):
@@ -170,7 +173,7 @@ def test_d_lockstep_runs_with_one_seed_are_identical(graph_run):
 
 
 def test_d_sixty_second_lockstep_run_is_faster_than_real_time(graph_run):
-    metrics, _ = graph_run("experiment_via_points")
+    metrics, _ = graph_run("experiment_via_points", *ODOM)
     run = metrics["run"]
     report(f"d 60 s via points: wall_s {run['wall_s']:.2f}, rtf {run['rtf']:.2f}")
     assert run["mode"] == "lockstep"
@@ -188,8 +191,8 @@ def controller_state_series(out: Path, name: str) -> np.ndarray:
 
 def test_e_weak_motors_adaptive_keeps_beta_hat_in_band_and_tracks_as_well(graph_run):
     from omniguide_core.params import ControllerGains, RobotParams
-    adaptive, adaptive_out = graph_run("experiment_via_points", *WEAK_MOTORS, *WEAK_MOTOR_RUN)
-    fixed, _ = graph_run("experiment_via_points", *WEAK_MOTORS, *WEAK_MOTOR_RUN, "controller.type=backstepping")
+    adaptive, adaptive_out = graph_run("experiment_via_points", *ODOM, *WEAK_MOTORS, *WEAK_MOTOR_RUN)
+    fixed, _ = graph_run("experiment_via_points", *ODOM, *WEAK_MOTORS, *WEAK_MOTOR_RUN, "controller.type=backstepping")
     beta_nominal = RobotParams().beta
     low, high = (f * beta_nominal for f in ControllerGains().beta_band)
     beta_hat = controller_state_series(adaptive_out, "beta_hat")
