@@ -8,7 +8,7 @@
 controller:
   ros__parameters:
     controller_type: adaptive   # adaptive (3.43)+(3.49) | backstepping (3.38) | kinematic
-    feedback: fused             # fused (ZigBee + odometry EKF) | odom (dead reckoning, the thesis's experiments) | truth
+    feedback: fused             # fused (ZigBee + odometry EKF) | odom (dead reckoning, as the thesis) | truth
     rate_hz: 100.0
     kp: [1.43, 1.5, 2.5]        # Kp of (3.35), Table 3.1
     k: [50.0, 50.0, 30.0]       # K of (3.38); see above
@@ -23,5 +23,5 @@ controller:
     feedback_timeout_s: 0.5     # no feedback this long (wall) -> command 0 V
     time_jump_back_s: 1.0       # feedback stamped this much before the last: time restarted (sim or bag), start over
     path_points: 400            # poses of the trajectory on /controller/path
-    wait_for_initial_pose: true    # hold until /localization/initial_pose (fused); scenario runs on odom/truth set false
+    wait_for_initial_pose: true    # hold until /localization/initial_pose; scenario runs on odom/truth: false
     initial_pose_match_m: 0.05  # warn when the feedback is further than this from the initial pose
