@@ -2,8 +2,9 @@
 
 Every run goes through the orchestrator (omniguide_cli.orchestrate.run_graph_scenario) on this
 module's DDS domain, in lockstep. Runs are cached per module, so one run serves every claim it
-can: the 60 s via-points run with dead-reckoning feedback is the tracking run (a), the model
-comparison (c) and the faster-than-real-time run (d).
+can: the 60 s via-points run with dead-reckoning feedback is the tracking run (a) and the model
+comparison (c). How fast lockstep runs against real time is a benchmark (benchmarks/loop.py,
+docs/RESULTS.md), not a test: a wall-time assertion fails whenever the machine is busy.
 
 Measured numbers are printed (pytest -s) with the prefix "[graph]".
 """
@@ -170,15 +171,6 @@ def test_d_lockstep_runs_with_one_seed_are_identical(graph_run):
     assert first["tracking"] == second["tracking"]
     assert first["control"] == second["control"]
     assert first["run"]["sim_duration_s"] == second["run"]["sim_duration_s"] == 8.0
-
-
-def test_d_sixty_second_lockstep_run_is_faster_than_real_time(graph_run):
-    metrics, _ = graph_run("experiment_via_points", *ODOM)
-    run = metrics["run"]
-    report(f"d 60 s via points: wall_s {run['wall_s']:.2f}, rtf {run['rtf']:.2f}")
-    assert run["mode"] == "lockstep"
-    assert run["sim_duration_s"] == pytest.approx(60.0)
-    assert run["wall_s"] < run["sim_duration_s"]
 
 
 # ----------------------------------------------------------------------------------------- e
