@@ -142,7 +142,11 @@ def test_overrunning_controller_skips_its_backlog_trips_the_watchdog_on_a_long_s
     report(f"controller {control}; bridge watchdog_trips {bridge['watchdog_trips']}, brake_applications "
            f"{bridge['brake_applications']}; simulator {sim}")
     assert int(control["skipped_backlog"]) >= 0.5 * stalled_periods
-    assert int(control["missed_periods"]) >= sum(gaps)
+    # Its counters as of its last /diagnostics (stamped with its clock): the gaps up to then.
+    counted_until = max(gh.stamp_s(m) for _, m in diagnostics
+                        if any(st.name.startswith("omniguide_control") for st in m.status))
+    assert int(control["missed_periods"]) >= sum(
+        round((b - a) / period) - 1 for a, b in zip(after_start, after_start[1:]) if b <= counted_until)
     assert int(bridge["watchdog_trips"]) >= 1 and "watchdog: no /wheel_cmd" in bridge_log
     # The simulator steps on: every short stall's periods ran on an older voltage (the long one's
     # too, until the watchdog's 0 V, stamped for the current period, came).
