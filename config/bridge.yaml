@@ -11,7 +11,7 @@ bridge:
     time_jump_back_s: 1.0       # a /sim/wheel_states stamp this much older than the last: time restarted, start over
     # Wheel slip (FAULT_FLAGS.WHEEL_SLIP, /diagnostics wheel_slip; not latched), omniguide_core.wheel_slip:
     slip_window_s: 0.05         # a wheel's speed is compared with where a rolling robot would be after this long
-    slip_accel_margin: 20.0     # [rad/s^2] beyond rolling: 24 V gives a rolling robot's wheels 5, a free wheel 450
+    slip_accel_margin: 20.0     # [rad/s^2] beyond rolling: 24 V gives a rolling robot's wheels at most 6.2, a free wheel 447
     slip_residual: 0.25         # [rad/s] of wheel speed no rigid motion explains (one wheel off by 0.5)
     slip_confirm_s: 0.03        # evidence this long starts a slip; none this long ends it
     slip_residual_confirm_s: 0.3   # the residual alone: longer than the frozen-encoder detector's 0.2 s

@@ -6,9 +6,9 @@ encoder but not the robot. Two pieces of evidence the bridge has each period tel
 
 (a) Spin beyond rolling. A rolling wheel carries its share of the whole platform: the body
     acceleration for the applied voltages is (3.22) with the reflected inertia P of (3.23), and
-    (3.9) turns it into wheel accelerations, at most about 5 rad/s^2 at 24 V for Table 3.1
+    (3.9) turns it into wheel accelerations, at most 6.2 rad/s^2 at +-24 V for Table 3.1
     (:func:`rolling_wheel_acceleration`). A wheel that lost its grip carries only its own I_w in
-    (3.10): 24 V (0.36 Nm) on 0.0008 kg m^2 spins it up at up to 450 rad/s^2. A wheel whose speed
+    (3.10): 24 V (0.36 Nm) on 0.0008 kg m^2 spins it up at up to 447 rad/s^2. A wheel whose speed
     outruns what a rolling robot could have reached, in the direction its motor drives it, slips.
     This sees a symmetric slip too (every wheel spinning with the robot's shape of motion), which
     keeps the wheel speeds consistent with a rigid body and so escapes (b).
@@ -66,8 +66,9 @@ class WheelSlipDetector:
     window is still compared with where a rolling robot would be. A wheel gives evidence (a) when it
     spins faster than that reference by more than ``accel_margin`` x ``window_s`` while its motor's
     torque (3.10) drives it that way; the residual gives evidence (b) above ``residual``.
-    ``accel_margin`` 20 rad/s^2 is four times what 24 V gives a rolling robot and a twentieth of
-    what it gives a free wheel; ``residual`` 0.25 rad/s is ten times what quantization leaves in it.
+    ``accel_margin`` 20 rad/s^2 is three times the most +-24 V gives a rolling robot's wheels (6.2)
+    and a twentieth of what it gives a free wheel (447); ``residual`` 0.25 rad/s is ten times what
+    quantization leaves in it.
     """
 
     def __init__(self, params: RobotParams, rate_hz: float, window_s: float = 0.05, accel_margin: float = 20.0,

@@ -4,6 +4,7 @@ slipping found too, and nothing on the fault-free plant, the nominal experiments
 encoder channel."""
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -43,11 +44,17 @@ def report(name: str, **numbers) -> None:
 
 def test_a_rolling_robot_accelerates_its_wheels_seventy_times_slower_than_a_free_wheel():
     dynamics = OmniDynamics(PARAMS)
-    full = np.array([24.0, -24.0, 24.0, -24.0])      # every wheel turning the robot the same way
-    rolling = rolling_wheel_acceleration(dynamics, np.zeros(4), full)
-    free = drive_torque(full, np.zeros(4), PARAMS) / PARAMS.wheel_inertia     # (3.10) with no traction
-    assert np.all(np.abs(rolling) < 7.0) and np.all(np.abs(free) > 400.0)
-    assert np.all(np.abs(free) > 60.0 * np.abs(rolling))
+    worst = max(np.max(np.abs(rolling_wheel_acceleration(dynamics, np.zeros(4), 24.0 * np.array(signs))))
+                for signs in itertools.product((-1.0, 1.0), repeat=4))
+    free = drive_torque(np.full(4, 24.0), np.zeros(4), PARAMS) / PARAMS.wheel_inertia   # (3.10), no traction
+    spin = rolling_wheel_acceleration(dynamics, np.zeros(4), np.full(4, 24.0))          # every wheel turns it
+    forward = rolling_wheel_acceleration(dynamics, np.zeros(4), np.array([0.0, -24.0, 0.0, 24.0]))
+    assert spin == pytest.approx(np.full(4, 5.31), abs=0.01)
+    assert forward == pytest.approx([0.0, -3.55, 0.0, 3.55], abs=0.01)
+    assert worst == pytest.approx(6.2, abs=0.01)                   # [24, -24, 24, 24]: both at once
+    assert np.all(free > 440.0) and np.all(free > 70.0 * worst)
+    # wheels driven against each other move nothing: the voltages' part in the residual's direction
+    assert np.allclose(rolling_wheel_acceleration(dynamics, np.zeros(4), np.array([24.0, -24.0, 24.0, -24.0])), 0.0)
     # the same number as the platform model's own step: (3.9) of the state after 10 ms, less before
     twist = np.array([0.15, 0.05, 0.1])
     x = np.concatenate([[0.0, 0.0, 0.0], twist])
