@@ -96,6 +96,21 @@ def main() -> None:
     common.finish("reliability", args, began, started, results, summary)
 
 
+def grouped(tests: list[dict]) -> dict[str, dict[str, dict]]:
+    """file -> test function -> its cases (a parametrized test is one entry: case count by
+    outcome, total wall time, the lines its cases printed)."""
+    files: dict[str, dict[str, dict]] = {}
+    for test in tests:
+        base = test["name"].split("[", 1)[0]
+        entry = files.setdefault(test["file"], {}).setdefault(
+            base, {"cases": 0, "outcomes": {}, "wall_s": 0.0, "measured": []})
+        entry["cases"] += 1
+        entry["outcomes"][test["outcome"]] = entry["outcomes"].get(test["outcome"], 0) + 1
+        entry["wall_s"] += test["wall_s"]
+        entry["measured"] += [line for line in test["measured"] if line not in entry["measured"]]
+    return files
+
+
 def render(document: dict) -> str:
     r = document["results"]
     counts = r["counts"]
@@ -104,14 +119,13 @@ def render(document: dict) -> str:
              f"{counts['skipped']} skipped in {r['suite_wall_s']:g} s (pytest exit code {r['pytest_exit_code']}). "
              "Each test asserts what must hold; below, what it printed it measured. README's Reliability table "
              "quotes these lines."]
-    by_file: dict[str, list[dict]] = {}
-    for test in r["tests"]:
-        by_file.setdefault(test["file"], []).append(test)
-    for file, tests in by_file.items():
+    for file, functions in grouped(r["tests"]).items():
         lines += ["", f"### {file}", ""]
-        for test in tests:
-            lines.append(f"- `{test['name']}`: **{test['outcome']}**, {test['wall_s']:g} s")
-            lines += [f"  - {line}" for line in test["measured"]]
+        for name, entry in functions.items():
+            outcomes = ", ".join(f"{n} {outcome}" for outcome, n in entry["outcomes"].items())
+            cases = f"{entry['cases']} cases: {outcomes}" if entry["cases"] > 1 else outcomes
+            lines.append(f"- `{name}`: **{cases}**, {entry['wall_s']:.1f} s")
+            lines += [f"  - {line}" for line in entry["measured"][:MAX_LINES_PER_TEST]]
     return "\n".join(lines)
 
 
