@@ -50,6 +50,7 @@ ZIGBEE_SOURCES = frozenset(SOURCES)  # every measurement we fuse comes from the 
 
 STATUS_OK = "ok"
 STATUS_ZIGBEE_TIMEOUT = "predict-only (zigbee timeout)"
+STATUS_WHEEL_SLIP = "wheel slip: predicting with the wheel motion withheld, covariance grown by it"
 
 
 class FusionError(ValueError):
@@ -77,6 +78,8 @@ class PoseFilterConfig:
         many it needs before it judges, how many identical readings in a row mean a stuck reader,
         and the |median normalized innovation| beyond which a reader is quarantined and below which
         it is readmitted. reader_quarantine: False = judge and count, but fuse every reading anyway.
+    slip_withheld_std: while a wheel slips, the std of the withheld wheel motion's error, as a
+        fraction of that motion over NOISE_REFERENCE_INTERVAL (:meth:`PoseFilter.predict`).
     """
 
     wheel_noise_floor: float = 0.05
@@ -96,6 +99,12 @@ class PoseFilterConfig:
     reader_bias_limit: float = 2.0
     reader_release_limit: float = 1.0
     reader_quarantine: bool = True
+    # The robot's true motion in a slip lies between coasting on its last rolling speeds and what
+    # the spinning wheels report. Half the gap as one sigma keeps the wheels' version at 2 sigma,
+    # inside the 3-sigma gate. Measured on test_sensor_faults' slip bursts (fused max error):
+    # 0.16 m at 0.5, 0.29 m at 1.0, 0.47 m at 2.0; inflating the wheel noise instead while keeping
+    # the wheels' motion did worse than nothing (0.50, 0.61, 0.83 m at x100, x1e3, x1e4; 0.42 m).
+    slip_withheld_std: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -220,6 +229,8 @@ class PoseFilter:
         self.rejected = {source: 0 for source in SOURCES}
         self.last_accepted: dict[str, Optional[float]] = {source: None for source in SOURCES}
         self.last_mahalanobis: Optional[float] = None
+        self.slip_periods = 0
+        self.wheel_slip = False
         self.readers: dict[str, ReaderHealth] = {}     # by reader_label(position), first heard first
         self.reset(pose, covariance, t)
 
@@ -256,23 +267,41 @@ class PoseFilter:
     # prediction (2.15), (2.19)-(2.20)
     # ----------------------------------------------------------------------------------------
 
-    def predict(self, omega_prev, omega_now, dt: float) -> None:
+    def predict(self, omega_prev, omega_now, dt: float, grip_speeds=None) -> None:
         """Propagate over one period dt [s] with the wheel speeds [rad/s] at its start and end:
         X <- f(X, omega), P <- F P F^T + Q (2.15), (2.19)-(2.20) with A replaced by F.
 
         Q = G diag(sigma_i^2) G^T (NOISE_REFERENCE_INTERVAL / dt) + floor^2 dt, with
         sigma_i = a + b |mean omega_i| and G = df/domega (erratum 12: the noise enters through the
         odometry input); see :func:`odometry_step`.
+
+        ``grip_speeds`` (4,), given while a wheel slips (wheel_slip.WheelSlipDetector.grip_speeds):
+        the wheels' motion is withheld, the step taken with the last rolling speeds at both ends,
+        and the withheld displacement d = f(X, omega) - f(X, grip) enters Q as a white error of
+        std slip_withheld_std |d / dt| over NOISE_REFERENCE_INTERVAL:
+        + slip_withheld_std^2 d d^T (NOISE_REFERENCE_INTERVAL / dt). Counted in slip_periods.
         """
-        new, F, G = odometry_step(self._ekf.x, omega_prev, omega_now, dt, self.params)
-        mean_speed = 0.5 * np.abs(np.asarray(omega_prev, dtype=float) + np.asarray(omega_now, dtype=float))
-        sigma = self.config.wheel_noise_floor + self.config.wheel_noise_slope * mean_speed
-        Q = (G * (sigma ** 2 * (NOISE_REFERENCE_INTERVAL / dt))) @ G.T
+        self.wheel_slip = grip_speeds is not None
+        if not self.wheel_slip:
+            new, F, Q = self._odometry_prediction(omega_prev, omega_now, dt)
+        else:
+            grip = _finite_vector("grip_speeds", grip_speeds, 4)
+            new, F, Q = self._odometry_prediction(grip, grip, dt)
+            withheld = odometry_step(self._ekf.x, omega_prev, omega_now, dt, self.params)[0] - new
+            withheld[2] = wrap_angle(withheld[2])
+            Q += (self.config.slip_withheld_std ** 2 * NOISE_REFERENCE_INTERVAL / dt) * np.outer(withheld, withheld)
+            self.slip_periods += 1
         Q[np.diag_indices(3)] += self._floor_density * dt
         self._ekf.F = F
         self._ekf.Q = Q
         self._ekf.predict(u=new)
         self._bound_covariance()
+
+    def _odometry_prediction(self, omega_prev, omega_now, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        new, F, G = odometry_step(self._ekf.x, omega_prev, omega_now, dt, self.params)
+        mean_speed = 0.5 * np.abs(np.asarray(omega_prev, dtype=float) + np.asarray(omega_now, dtype=float))
+        sigma = self.config.wheel_noise_floor + self.config.wheel_noise_slope * mean_speed
+        return new, F, (G * (sigma ** 2 * (NOISE_REFERENCE_INTERVAL / dt))) @ G.T
 
     # ----------------------------------------------------------------------------------------
     # updates (2.16)-(2.22)
@@ -386,6 +415,8 @@ class PoseFilter:
             "last_accepted": dict(self.last_accepted),
             "position_std": float(math.sqrt(max(self._ekf.P[0, 0], self._ekf.P[1, 1]))),
             "heading_std": float(math.sqrt(self._ekf.P[2, 2])),
+            "wheel_slip": self.wheel_slip,
+            "slip_periods": self.slip_periods,
             "readers": {label: health.summary() for label, health in self.readers.items()},
         }
 

@@ -620,6 +620,7 @@ class _Snapshot:
     omega: np.ndarray
     pose: np.ndarray
     covariance: np.ndarray
+    grip_speeds: Optional[np.ndarray] = None     # set while a wheel slipped (PoseFilter.predict)
 
 
 @dataclass(order=True)
@@ -699,16 +700,17 @@ class LaggedPoseFilter:
         self.discarded_before_reset += len(self._pending) - len(kept)
         self._pending = kept
 
-    def step(self, t: float, omega) -> None:
-        """One wheel period: predict to t with the previous and current wheel speeds, apply a due
-        reset, then fuse every measurement that is due."""
+    def step(self, t: float, omega, grip_speeds=None) -> None:
+        """One wheel period: predict to t with the previous and current wheel speeds (with
+        ``grip_speeds`` while a wheel slips: PoseFilter.predict), apply a due reset, then fuse every
+        measurement that is due."""
         omega = np.asarray(omega, dtype=float)
         if self._history:
             last = self._history[-1]
             if t <= last.t:
                 raise LocalizationError(f"wheel period stamps must increase: {t} after {last.t}")
-            self.filter.predict(last.omega, omega, t - last.t)
-        self._history.append(_Snapshot(t, omega, self.filter.pose, self.filter.covariance))
+            self.filter.predict(last.omega, omega, t - last.t, grip_speeds)
+        self._history.append(_Snapshot(t, omega, self.filter.pose, self.filter.covariance, grip_speeds))
         if self._scheduled_reset is not None and t + _TIME_EPS >= self._scheduled_reset[0]:
             _, pose, covariance = self._scheduled_reset
             self._scheduled_reset = None
@@ -731,16 +733,18 @@ class LaggedPoseFilter:
         snapshot = self._history[start]
         self.filter.restore(snapshot.pose, snapshot.covariance)   # a refused reading must not restart the timeout
         queue = list(usable)
+        slip_periods = self.filter.slip_periods           # a replayed period is no new slip period
         for i in range(start, len(self._history)):
             if i > start:
                 previous, current = self._history[i - 1], self._history[i]
-                self.filter.predict(previous.omega, current.omega, current.t - previous.t)
+                self.filter.predict(previous.omega, current.omega, current.t - previous.t, current.grip_speeds)
                 self.replayed_periods += 1
             next_t = self._history[i + 1].t if i + 1 < len(self._history) else math.inf
             while queue and queue[0].t < next_t - _TIME_EPS:
                 queue.pop(0).apply(self.filter)
             self._history[i].pose = self.filter.pose
             self._history[i].covariance = self.filter.covariance
+        self.filter.slip_periods = slip_periods
 
 
 class CorrectionSmoother:

@@ -69,6 +69,10 @@ class WheelSlipDetector:
     ``accel_margin`` 20 rad/s^2 is three times the most +-24 V gives a rolling robot's wheels (6.2)
     and a twentieth of what it gives a free wheel (447); ``residual`` 0.25 rad/s is ten times what
     quantization leaves in it.
+
+    ``grip_speeds``: while slipping, the wheel speeds measured ``window_s`` before the first evidence
+    of this slip (the last ones known to roll), for a filter that must not trust the wheels meanwhile
+    (fusion.PoseFilter.predict); None otherwise.
     """
 
     def __init__(self, params: RobotParams, rate_hz: float, window_s: float = 0.05, accel_margin: float = 20.0,
@@ -95,6 +99,8 @@ class WheelSlipDetector:
         self._carried: np.ndarray | None = None    # the reference carried on its own, since evidence (a)
         self._spin_run = self._residual_run = self._quiet_run = 0
         self.slipping = False
+        self.grip_speeds: np.ndarray | None = None   # while slipping: the last speeds measured rolling
+        self._grip_candidate: np.ndarray | None = None
         self.reference = np.zeros(4)
         self.outrun = np.zeros(4)                  # per wheel: speed beyond the reference, driven that way
         self.residual = 0.0
@@ -127,6 +133,9 @@ class WheelSlipDetector:
         spin = bool(np.any(self.outrun > self.speed_margin))
         if spin and self._carried is None:
             self._carried = self.reference.copy()
+            # window_s ago: before the spin-up that made this evidence (447 rad/s^2 outruns the
+            # margin within a period or two), so still rolling
+            self._grip_candidate = self._speeds[0].copy()
         return spin, self.residual > self.residual_limit
 
     def _judge(self, spin: bool, residual: bool) -> bool:
@@ -137,11 +146,17 @@ class WheelSlipDetector:
             if self._quiet_run >= self.confirm:
                 self.slipping = False
                 self._carried = None
+                self.grip_speeds = None
             return False
         if not spin:
             self._carried = None
+            self._grip_candidate = None
         if self._spin_run >= self.confirm or self._residual_run >= self.residual_confirm:
             self.slipping = True
             self._quiet_run = 0
+            # the residual alone is confirmed only after residual_confirm_s, longer than the window:
+            # its oldest speed is the best there is
+            grip = self._grip_candidate if self._grip_candidate is not None else self._speeds[0]
+            self.grip_speeds = grip.copy()
             return True
         return False

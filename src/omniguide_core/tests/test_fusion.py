@@ -19,6 +19,7 @@ from omniguide_core.fusion import (
     rssi_model,
 )
 from omniguide_core.kinematics import wheel_speeds_from_body_twist, wrap_angle
+from omniguide_core.localization import LaggedPoseFilter
 from omniguide_core.params import RobotParams
 from omniguide_core.zigbee import (
     LocalizationError,
@@ -147,6 +148,59 @@ def test_covariance_growth_does_not_depend_on_the_rate():
         results.append(pose_filter.covariance)
     assert np.allclose(results[0], results[1], rtol=0.03, atol=1e-9)
     assert results[0][0, 0] > 10 * 1e-4  # it did grow
+
+
+def test_a_slipping_wheel_period_withholds_the_wheel_motion_and_grows_the_covariance_by_it():
+    """With grip_speeds the step is taken on them, and the displacement the measured speeds would
+    have added enters Q: slip_withheld_std^2 d d^T (1 s / dt) on top of the grip step's Q."""
+    grip = wheel_speeds_from_body_twist((0.15, 0.0, 0.1), PARAMS)
+    spinning = 3.0 * grip                                   # the wheels report three times the motion
+    start, P0, dt = [1.0, 2.0, 0.3], np.diag([1e-4, 1e-4, 1e-4]), 0.01
+    rolling, slipping = (PoseFilter(PARAMS, start, P0) for _ in range(2))
+    rolling.predict(grip, grip, dt)
+    slipping.predict(spinning, spinning, dt, grip_speeds=grip)
+    assert np.allclose(slipping.pose, rolling.pose, atol=1e-12)
+    withheld = odometry_step(start, spinning, spinning, dt, PARAMS)[0] - rolling.pose
+    expected = rolling.covariance + slipping.config.slip_withheld_std ** 2 / dt * np.outer(withheld, withheld)
+    assert np.allclose(slipping.covariance, expected, rtol=1e-9, atol=1e-15)
+    # over 1 s the std along the withheld motion is slip_withheld_std x the motion withheld
+    for _ in range(99):
+        slipping.predict(spinning, spinning, dt, grip_speeds=grip)
+    withheld_xy = np.hypot(*(rk2_step(start, spinning, spinning, 1.0, PARAMS)[:2]
+                             - rk2_step(start, grip, grip, 1.0, PARAMS)[:2]))
+    direction = (slipping.pose[:2] - np.asarray(start[:2])) / np.hypot(*(slipping.pose[:2] - np.asarray(start[:2])))
+    std_along = math.sqrt(direction @ slipping.covariance[:2, :2] @ direction)
+    assert withheld_xy > 0.25                              # 2 x 0.15 m/s for 1 s, on a curve
+    assert std_along == pytest.approx(slipping.config.slip_withheld_std * withheld_xy, rel=0.1)
+    status = slipping.status(1.0)
+    assert status["wheel_slip"] is True and status["slip_periods"] == 100
+    slipping.predict(grip, grip, dt)
+    assert slipping.status(1.01)["wheel_slip"] is False and slipping.slip_periods == 100
+    with pytest.raises(FusionError):
+        slipping.predict(grip, grip, dt, grip_speeds=[np.nan, 0.0, 0.0, 0.0])
+
+
+def test_a_replayed_slip_period_predicts_the_same_and_is_not_counted_again():
+    """The ekf node's LaggedPoseFilter re-predicts stored periods to fuse a late reading: a slipping
+    period is replayed with its grip speeds and counted once."""
+    grip = wheel_speeds_from_body_twist((0.15, 0.0, 0.1), PARAMS)
+    lagged = LaggedPoseFilter(PoseFilter(PARAMS, [2.0, 4.0, 0.0], np.eye(3) * 0.01), delay_s=0.1, history_s=3.0)
+    direct = PoseFilter(PARAMS, [2.0, 4.0, 0.0], np.eye(3) * 0.01)
+    fix = ([2.02, 4.0], np.eye(2) * 0.01, 0.25)
+    for k in range(50):
+        slipping = 20 <= k < 40
+        omega = 3.0 * grip if slipping else grip
+        lagged.step(k * 0.01, omega, grip if slipping else None)
+        if k:
+            direct.predict(3.0 * grip if 20 <= k - 1 < 40 else grip, omega, 0.01, grip if slipping else None)
+        if k == 25:
+            direct.update_position_fix(*fix)
+        if k == 30:
+            lagged.add(fix[2], lambda f: f.update_position_fix(*fix))   # late: fused at 0.35 s, at its stamp
+    assert lagged.replayed_periods == 10 and lagged.filter.accepted["position_fix"] == 1
+    assert lagged.filter.slip_periods == direct.slip_periods == 20
+    assert np.allclose(lagged.pose, direct.pose, atol=1e-12)
+    assert np.allclose(lagged.covariance, direct.covariance, atol=1e-15)
 
 
 def test_noise_grows_with_wheel_speed():

@@ -93,6 +93,29 @@ def test_slip_bursts_on_every_wheel_are_found_within_40_ms_and_end_with_the_burs
         assert burst.t_end - 0.01 <= last <= burst.t_end + RELEASED_WITHIN_S   # not latched: the wheels roll again
 
 
+def test_while_slipping_the_grip_speeds_are_the_last_rolling_ones_before_the_spin_up():
+    """What fusion.PoseFilter predicts with meanwhile: the speeds from before the burst, not the
+    spin-up of the detection delay (at 447 rad/s^2 the wheels gain several rad/s in 40 ms)."""
+    burst = SlipBurst(3.0, 4.0, 0.01)
+    route = plant_route(PARAMS, START, CIRCLE_VOLTS, 5.0, (burst,))
+    detector = WheelSlipDetector(PARAMS, RATE)
+    grips, slipping = [], []
+    for k in range(len(route.t)):
+        detector.update(route.omega[k], route.voltage[k - 1] if k else np.zeros(4))
+        slipping.append(detector.slipping)
+        grips.append(detector.grip_speeds)
+    slipping = np.array(slipping)
+    before = route.omega[int(round(burst.t_start * RATE)) - 1]
+    held = np.array([g for g, s in zip(grips, slipping) if s])
+    at_detection = route.omega[np.argmax(slipping)]
+    report("grip speeds", before_burst=np.round(before, 2).tolist(), held=np.round(held[0], 2).tolist(),
+           measured_at_detection=np.round(at_detection, 2).tolist())
+    assert all((g is None) == (not s) for g, s in zip(grips, slipping))
+    assert np.all(held == held[0])                                      # held for the whole slip
+    assert np.max(np.abs(held[0] - before)) < 0.05
+    assert np.max(np.abs(at_detection - before)) > 2.0                  # what holding the latest would keep
+
+
 @pytest.mark.parametrize("wheel, volts", [(3, 24.0), (1, -16.9)])
 def test_one_wheel_slipping_is_found_within_40_ms(wheel, volts):
     """Only ``wheel`` on the wet patch; the other three roll and keep the robot going."""
