@@ -86,3 +86,13 @@ ekf:
     rssi_delay_s: 0.1
     history_s: 3.0
     rssi_sigma_db: 0.0
+    # Wheel slip (omniguide_core.wheel_slip, the bridge's detector run here on /wheel_states and
+    # /wheel_cmd; without /wheel_cmd it is off): while a wheel slips the filter predicts with the
+    # last rolling wheel speeds and grows its covariance by the withheld motion.
+    control_rate_hz: 100.0       # /wheel_states per second: the controller's rate, per run
+    slip_withheld_std: 0.5       # std of the withheld motion's error, as a fraction of it (fusion.PoseFilterConfig)
+    slip_window_s: 0.05          # as config/bridge.yaml
+    slip_accel_margin: 20.0
+    slip_residual: 0.25
+    slip_confirm_s: 0.03
+    slip_residual_confirm_s: 0.3

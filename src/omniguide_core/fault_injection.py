@@ -134,6 +134,7 @@ class RadioSite:
     rate_hz: float
     channel: dict
     filter_config: PoseFilterConfig
+    slip_detector: dict = field(default_factory=dict)   # WheelSlipDetector keyword arguments
 
 
 def radio_site_from_config(config_dir: str | Path, readers, shadowing_db: float = 4.0,
@@ -152,12 +153,15 @@ def radio_site_from_config(config_dir: str | Path, readers, shadowing_db: float 
     config = PoseFilterConfig(wheel_noise_floor=ekf["wheel_noise_floor"], wheel_noise_slope=ekf["wheel_noise_slope"],
                               process_noise_floor=tuple(ekf["process_noise_floor"]), gate_sigma=ekf["gate_sigma"],
                               zigbee_timeout=ekf["zigbee_timeout_s"], max_position_std=ekf["max_position_std"],
-                              max_heading_std=ekf["max_heading_std"])
+                              max_heading_std=ekf["max_heading_std"], slip_withheld_std=ekf["slip_withheld_std"])
+    slip_detector = {"window_s": ekf["slip_window_s"], "accel_margin": ekf["slip_accel_margin"],
+                     "residual": ekf["slip_residual"], "confirm_s": ekf["slip_confirm_s"],
+                     "residual_confirm_s": ekf["slip_residual_confirm_s"]}
     channel = {"shadowing_db": float(shadowing_db), "sensitivity_dbm": float(emulator["sensitivity_dbm"]),
                "dropout_prob": float(emulator["dropout_prob"]), "outlier_prob": float(emulator["outlier_prob"]),
                "outlier_db": float(emulator["outlier_db"])}
     return RadioSite(readers, A, n, tuple(calibrations), rssi_sigmas(calibrations, ekf["rssi_sigma_db"]),
-                     float(emulator["tag_height"]), float(rate_hz), channel, config)
+                     float(emulator["tag_height"]), float(rate_hz), channel, config, slip_detector)
 
 
 # --------------------------------------------------------------------------------------------
@@ -274,11 +278,15 @@ class FusedRun:
 
 def fused_run(route: Route, site: RadioSite, params: RobotParams, faults: FaultSchedule = FaultSchedule(),
               seed: int = 0, wheel_scale_sigma: float = 0.015, wheel_noise: float = 0.1,
-              start_std=(0.05, 0.05, math.radians(2.0)), config: Optional[PoseFilterConfig] = None) -> FusedRun:
+              start_std=(0.05, 0.05, math.radians(2.0)), config: Optional[PoseFilterConfig] = None,
+              slip_detection: bool = True) -> FusedRun:
     """The tight EKF on ``route`` with ``faults``, started at the true pose with ``start_std`` (the
     initialization's result); wheel speeds scaled by N(1, wheel_scale_sigma) per wheel (drawn per
     seed) plus white noise ``wheel_noise`` [rad/s] per sample (benchmarks/localization.py).
-    ``config`` replaces the site's filter settings."""
+    ``config`` replaces the site's filter settings. As the ekf node with /wheel_cmd, a
+    WheelSlipDetector (the site's settings) watches the wheel speeds with the voltages of the period
+    that led to them and, while it says slipping, the filter predicts with its grip_speeds;
+    ``slip_detection`` False: the node without /wheel_cmd."""
     m = len(site.readers)
     emulator = RssiEmulator(site.readers, site.true_A, site.true_n, rng=np.random.default_rng([seed, 0]),
                             **site.channel)
@@ -294,10 +302,13 @@ def fused_run(route: Route, site: RadioSite, params: RobotParams, faults: FaultS
     error, odometry_error, covariance = np.zeros(n), np.zeros(n), np.zeros((n, 3, 3))
     modes = []
     omega_prev = None
+    slip = WheelSlipDetector(params, 1.0 / route.dt, **site.slip_detector) if slip_detection else None
     for k, t in enumerate(route.t):
         omega = route.omega[k] * scale + wheel_noise * wheel_rng.standard_normal(4)
+        if slip is not None:
+            slip.update(omega, route.voltage[k - 1] if k else np.zeros(4))
         if omega_prev is not None:
-            pose_filter.predict(omega_prev, omega, route.dt)
+            pose_filter.predict(omega_prev, omega, route.dt, slip.grip_speeds if slip is not None else None)
         omega_prev = omega
         odometry.update(omega, route.dt)
         _read(pose_filter, emulator, schedule, faulty, site, route.truth[k], float(t))

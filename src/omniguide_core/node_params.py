@@ -309,10 +309,20 @@ EKF = _ENABLED | ROBOT | _LAYOUT | schema("localization.yaml", {
     "rssi_delay_s": 0.1,                             # fuse a reading this long after its stamp
     "history_s": 3.0,                                # periods kept to fuse measurements at their stamps
     "output_smoothing_s": 1.0,                       # corrections reach /odometry/filtered over this (0 = at once)
+    # while the core's WheelSlipDetector (on /wheel_states and /wheel_cmd) says a wheel slips
+    "control_rate_hz": 100.0,                        # /wheel_states per second (the orchestrator's, per run)
+    "slip_withheld_std": _FILTER.slip_withheld_std,
+    "slip_window_s": 0.05,
+    "slip_accel_margin": 20.0,
+    "slip_residual": 0.25,
+    "slip_confirm_s": 0.03,
+    "slip_residual_confirm_s": 0.3,
 }, positive=("zigbee_timeout_s", "gate_sigma", "history_s", "max_position_std", "max_heading_std",
-             "initial_std_guess"),
+             "initial_std_guess", "control_rate_hz", "slip_window_s", "slip_accel_margin", "slip_residual", "slip_confirm_s",
+             "slip_residual_confirm_s"),
    non_negative=("wheel_noise_floor", "wheel_noise_slope", "process_noise_floor", "initial_position_std_min_m",
-                 "initial_heading_std_min_rad", "fix_delay_s", "rssi_delay_s", "output_smoothing_s"),
+                 "initial_heading_std_min_rad", "fix_delay_s", "rssi_delay_s", "output_smoothing_s",
+                 "slip_withheld_std"),
    choices={"mode": ("loose", "tight")},
    lengths={"initial_pose_guess": 3, "initial_std_guess": 3, "process_noise_floor": 3})
 

@@ -15,7 +15,7 @@ the run in which that reader is simply silent. Reader 1 is the one at (4.00, 6.8
 | reader 1 stuck at its last reading from 10 s | ReaderHealth 'stuck' (10 equal readings in a row) | 242 of its 250 readings quarantined; fused rms 0.085 m = x0.81 the fault-free run (0.105 m), x1.10 the run with reader 1 silent (0.077 m), max 0.13 m. Gate alone: the stuck readings pass it, rms 0.261 m (x2.5) |
 | reader 1 +20 dB from 10 s | ReaderHealth 'inconsistent' (median normalized innovation 5.7 > 2) | 233 of its 242 readings quarantined, the other 10 refused by the gate; fused rms 0.077 m = x0.74 fault-free, x1.00 reader silent |
 | multipath: 5 s bursts every 10 s from 10 s, 30 % of readings +-20 dB | Mahalanobis gate (3 sigma) | 125 excursions, 132 readings gated (fault-free 14); no reader quarantined; fused rms 0.130 m = x1.24 fault-free, max 0.19 m |
-| wheel slip (PyBullet plant): mu 0.8 -> 0.01 and full voltage for 1 s at 8 s and 18 s | WheelSlipDetector -> FAULT_FLAGS.WHEEL_SLIP (bridge); the EKF is not told (below) | flagged 0.04 s after each burst start, cleared 0.03 s after its end; 0 false alarms on this route and on the fault-free via-point route (also with a frozen channel). Fused (unchanged): odometry +0.29 m and +0.26 m per burst, 0.64 m at 30 s; fused max 0.42 m (odometry 0.66 m), 9 s after each burst 0.78 and 0.66 of its post-burst peak, 0.27 m at 30 s (0.42 of odometry); no reader quarantined, no encoder flagged |
+| wheel slip (PyBullet plant): mu 0.8 -> 0.01 and full voltage for 1 s at 8 s and 18 s | WheelSlipDetector -> FAULT_FLAGS.WHEEL_SLIP (bridge); the same detector in the EKF (ekf node: on /wheel_cmd) -> PoseFilter.predict with the wheel motion withheld | flagged 0.04 s after each burst start, cleared 0.03 s after its end; 0 false alarms on this route and on the fault-free via-point route (also with a frozen channel); 200 slip periods in the EKF, 0 on both fault-free routes. Odometry +0.29 m and +0.26 m per burst, 0.64 m at 30 s (max 0.66 m). Fused: max 0.155 m (without slip handling 0.42 m; slip-free route 0.076 m), 9 s after each burst 0.052 and 0.143 m (0.236 and 0.278 m; slip-free 0.034 and 0.072 m), 0.120 m at 30 s (0.271 m; slip-free 0.065 m); no reader quarantined, no encoder flagged |
 | QEP channel 1 frozen from 20 s | EncoderFreezeDetector -> FAULT_FLAGS.ENCODER_FROZEN (bridge) | latched at 20.19 s; odometry on the raw counts 2.35 m off at 60 s, on the other three wheels 0.022 m (healthy 0.0002 m) |
 
 Slip: a symmetric slip (every wheel spinning in the commanded direction) keeps the wheel speeds
@@ -24,10 +24,12 @@ the kinematic redundancy nor the readers tell the filter. The bridge's WheelSlip
 (omniguide_core.wheel_slip) sees it all the same: the wheels spin up far faster than the voltages
 can accelerate a rolling robot ((3.22) with the platform's reflected inertia, against a free
 wheel's I_w in (3.10)); one wheel slipping alone also leaves a kinematic residual
-(test_wheel_slip). The EKF does not use the flag yet (left: it could stop trusting the wheel speeds
-while FAULT_FLAGS.WHEEL_SLIP is set): its covariance does not cover the jump and the readers pull
-it back only at the rate that covariance allows. What holds is that the fused error stays below
-the odometry's and shrinks.
+(test_wheel_slip). The EKF runs the same detector on the wheel speeds and the commanded voltages
+and, while it says slipping, predicts with the last rolling wheel speeds (the chassis on a
+near-frictionless floor coasts) and grows its covariance by half the motion it withholds. Without
+that, its covariance did not cover the jump and the readers pulled it back only at the rate that
+covariance allowed; what is left is the error of the 40 ms before detection and of the grip speeds
+themselves (the robot does not coast exactly), about 0.05-0.07 m above the slip-free route 9 s on.
 """
 from __future__ import annotations
 
@@ -209,31 +211,50 @@ def test_multipath_bursts_are_gated_and_counted(route, site, fault_free):
 # 5. Wheel slip bursts in the PyBullet plant
 # --------------------------------------------------------------------------------------------
 
-def test_wheel_slip_bursts_are_flagged_drift_the_odometry_and_the_fused_error_stays_below_it_and_shrinks(site):
+def test_wheel_slip_bursts_are_flagged_and_the_ekf_withholding_the_wheels_stays_near_its_slip_free_twin(
+        site, fault_free):
     """A 1.5 m circle inside the readers' triangle, open loop at the voltages of (0.15 m/s, 0.1 rad/s);
     each burst: floor mu 0.01 and every motor at full voltage in its commanded direction for 1 s.
-    The bridge's chain flags each burst (FAULT_FLAGS.WHEEL_SLIP) and nothing else."""
+    The bridge's chain flags each burst (FAULT_FLAGS.WHEEL_SLIP) and nothing else; the EKF's own
+    detector (the ekf node's, on /wheel_cmd) withholds the wheel motion meanwhile. Compared with the
+    same run without slip detection (the node without /wheel_cmd) and with the slip-free route."""
     volts = PARAMS.viscous_friction * wheel_speeds_from_body_twist((0.15, 0.0, 0.1), PARAMS) / PARAMS.motor_gain
     bursts = (SlipBurst(8.0, 9.0, 0.01), SlipBurst(18.0, 19.0, 0.01))
     slippery = plant_route(PARAMS, (3.07, 3.62, 0.0), volts, 30.0, bursts)
     run = fused_run(slippery, site, PARAMS, seed=SEED)
+    unaware = fused_run(slippery, site, PARAMS, seed=SEED, slip_detection=False)
+    slip_free = fused_run(plant_route(PARAMS, (3.07, 3.62, 0.0), volts, 30.0), site, PARAMS, seed=SEED)
 
     def at(t: float) -> int:
         return int(np.argmin(np.abs(run.t - t)))
 
-    jumps, peaks, later = [], [], []
-    for burst in bursts:
-        jumps.append(float(run.odometry_error[at(burst.t_end + 0.5)] - run.odometry_error[at(burst.t_start - 0.1)]))
-        peaks.append(float(run.error[run.between(burst.t_start, burst.t_end + 2.0)].max()))
-        later.append(float(run.error[at(burst.t_end + 9.0)]))
-    report("slip", odometry_jumps_m=[round(j, 3) for j in jumps], fused_peaks_m=[round(p, 3) for p in peaks],
-           fused_9s_later_m=[round(v, 3) for v in later], fused_end_m=float(run.error[-1]),
-           odometry_end_m=float(run.odometry_error[-1]), fused_max_m=float(run.error.max()),
-           odometry_max_m=float(run.odometry_error.max()))
+    def after_bursts(r) -> tuple[list[float], list[float]]:
+        """Per burst: the peak within 2 s of its end, the error 9 s after its end."""
+        return ([float(r.error[r.between(b.t_start, b.t_end + 2.0)].max()) for b in bursts],
+                [float(r.error[at(b.t_end + 9.0)]) for b in bursts])
+
+    jumps = [float(run.odometry_error[at(b.t_end + 0.5)] - run.odometry_error[at(b.t_start - 0.1)]) for b in bursts]
+    (peaks, later), (unaware_peaks, unaware_later) = after_bursts(run), after_bursts(unaware)
+    twin_later = [float(slip_free.error[at(b.t_end + 9.0)]) for b in bursts]
+    report("slip", odometry_jumps_m=[round(j, 3) for j in jumps], slip_periods=run.status["slip_periods"],
+           fused_peaks_m=[round(p, 3) for p in peaks], unaware_peaks_m=[round(p, 3) for p in unaware_peaks],
+           fused_9s_later_m=[round(v, 3) for v in later], unaware_9s_later_m=[round(v, 3) for v in unaware_later],
+           slip_free_9s_later_m=[round(v, 3) for v in twin_later],
+           fused_max_m=float(run.error.max()), unaware_max_m=float(unaware.error.max()),
+           slip_free_max_m=float(slip_free.error.max()), odometry_max_m=float(run.odometry_error.max()),
+           fused_end_m=float(run.error[-1]), unaware_end_m=float(unaware.error[-1]),
+           slip_free_end_m=float(slip_free.error[-1]), odometry_end_m=float(run.odometry_error[-1]),
+           fault_free_route_slip_periods=fault_free.status["slip_periods"])
     assert min(jumps) > 0.2                                      # dead reckoning drifts
-    assert run.error.max() < min(0.5, run.odometry_error.max())   # bounded, by the odometry at worst
-    assert all(v < 0.9 * p for v, p in zip(later, peaks))         # and shrinking after each burst
-    assert run.error[-1] < 0.5 * run.odometry_error[-1]
+    # flagged 0.04 s into each 1 s burst, cleared 0.03 s after it; nothing on fault-free routes
+    assert 2 * 95 <= run.status["slip_periods"] <= 2 * 105
+    assert slip_free.status["slip_periods"] == fault_free.status["slip_periods"] == 0
+    assert unaware.status["slip_periods"] == 0
+    assert run.error.max() < 0.2 and run.error.max() < 0.45 * unaware.error.max()
+    assert all(v < 0.6 * u for v, u in zip(later, unaware_later))
+    assert all(v < 0.16 for v in later)
+    assert run.error[-1] < 0.5 * unaware.error[-1] and run.error[-1] < 0.25 * run.odometry_error[-1]
+    assert slip_free.error.max() < 0.1                            # what is left is the slip's
     assert all(h["quarantines"] == 0 for h in run.status["readers"].values())
 
     bridge_chain = encoder_run(slippery, PARAMS)
