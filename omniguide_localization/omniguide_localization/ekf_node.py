@@ -21,6 +21,13 @@ and fuses nothing (the controller needs a pose to execute the initialization mov
 /localization/initial_pose (at the period of its stamp), an RViz /initialpose and the /ekf/reset
 service (back to the last initial pose). Without an accepted ZigBee update for ``zigbee_timeout_s``
 the filter predicts only, and /diagnostics says so.
+
+Wheel slip: the bridge's detector (omniguide_core.wheel_slip.WheelSlipDetector) runs here too, on
+/wheel_states and the voltages of /wheel_cmd (effort; the latest command is the one applied over
+the period that ends at the next wheel state). While it says slipping, the filter predicts with the
+last rolling wheel speeds and grows its covariance by the wheel motion it withholds
+(PoseFilter.predict), and /diagnostics says so (WARN). Without any /wheel_cmd yet (a bag without
+it) slip detection is off, and /diagnostics says that.
 """
 from __future__ import annotations
 
@@ -34,11 +41,13 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud
 from std_srvs.srv import Trigger
 
-from omniguide_core.fusion import READER_OK, STATUS_OK, FusionError, PoseFilter, PoseFilterConfig
+from omniguide_core.fusion import (READER_OK, STATUS_OK, STATUS_WHEEL_SLIP, FusionError, PoseFilter,
+                                   PoseFilterConfig)
 from omniguide_core.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.localization import CorrectionSmoother, LaggedPoseFilter, body_twist_covariance
 from omniguide_core.node_params import EKF
 from omniguide_core.params import RobotParams
+from omniguide_core.wheel_slip import SlipDetectorError, WheelSlipDetector
 from omniguide_core.zigbee import LocalizationError
 from omniguide_ros.convert import (MAX_SCHEDULE_LEAD_S, MAX_STAMP_LEAD_S, RejectedMessage, bounded_vector,
                                    check_stamp, checked_covariance, checked_map_pose, clock_now_s, make_odometry,
@@ -52,6 +61,7 @@ from .common import (FIX_TOPIC, INITIAL_POSE_TOPIC, LATCHED, OK, RELIABLE, RSSI_
 SCHEMA = EKF
 NODE_NAME = "omniguide_localization: ekf"
 STATUS_UNINITIALIZED = "not initialized (dead reckoning from the guess)"
+SLIP_DETECTION_OFF = "off (no /wheel_cmd)"
 
 
 class EkfNode(Node):
@@ -60,7 +70,7 @@ class EkfNode(Node):
         p = declare_and_read(self, SCHEMA)
         self.p = p
         self.counters: dict[str, int] = {"periods": 0, "resends": 0, "late_wheel_states": 0, "resets": 0,
-                                         "measurements_before_init": 0}
+                                         "measurements_before_init": 0, "wheel_slips": 0}
         self.rejected: dict[str, int] = {}
         if not p["enabled"]:
             self.get_logger().info("ekf disabled (enabled: false)")
@@ -72,13 +82,17 @@ class EkfNode(Node):
                 wheel_noise_floor=p["wheel_noise_floor"], wheel_noise_slope=p["wheel_noise_slope"],
                 process_noise_floor=tuple(p["process_noise_floor"]), gate_sigma=p["gate_sigma"],
                 zigbee_timeout=p["zigbee_timeout_s"], max_position_std=p["max_position_std"],
-                max_heading_std=p["max_heading_std"])
+                max_heading_std=p["max_heading_std"], slip_withheld_std=p["slip_withheld_std"])
             self.guess = (np.asarray(p["initial_pose_guess"], dtype=float),
                           np.diag(np.square(np.asarray(p["initial_std_guess"], dtype=float))))
             delay = p["rssi_delay_s"] if p["mode"] == "tight" else p["fix_delay_s"]
             self.filter = LaggedPoseFilter(PoseFilter(self.params, *self.guess, self.config), delay, p["history_s"])
             self.smoother = CorrectionSmoother(self.params, p["output_smoothing_s"])
-        except (FusionError, LocalizationError) as exc:
+            self.slip_watch = WheelSlipDetector(self.params, p["control_rate_hz"], window_s=p["slip_window_s"],
+                                                accel_margin=p["slip_accel_margin"], residual=p["slip_residual"],
+                                                confirm_s=p["slip_confirm_s"],
+                                                residual_confirm_s=p["slip_residual_confirm_s"])
+        except (FusionError, LocalizationError, SlipDetectorError) as exc:
             raise ConfigError(str(exc)) from exc
         self.initialized = not p["require_initial_pose"]
         self.last_initial = self.guess
@@ -86,11 +100,14 @@ class EkfNode(Node):
         self.last_omega = np.zeros(4)
         self.last_reset_applied: float | None = None
         self.last_output: Odometry | None = None
+        self.wheel_cmd_volts: np.ndarray | None = None      # None: no /wheel_cmd yet, slip detection off
+        self.reported_slip = False
         self.status_mode = STATUS_UNINITIALIZED if not self.initialized else STATUS_OK
 
         self.pub_odom = self.create_publisher(Odometry, "/odometry/filtered", RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/wheel_states", self.on_wheel_states, RELIABLE)
+        self.create_subscription(JointState, "/wheel_cmd", self.on_wheel_cmd, RELIABLE)
         if p["mode"] == "loose":
             self.create_subscription(PoseWithCovarianceStamped, FIX_TOPIC, self.on_fix, RELIABLE)
         else:
@@ -123,7 +140,9 @@ class EkfNode(Node):
             else:
                 self.counters["late_wheel_states"] += 1
             return
-        self.filter.step(stamp, omega)
+        grip_speeds = self.watch_slip(stamp, omega)
+        self.filter.step(stamp, omega, grip_speeds)
+        omega = omega if grip_speeds is None else grip_speeds   # the output trusts what the filter trusted
         covariance = self.filter.covariance
         if self.last_stamp is None or self.filter.t_reset != self.last_reset_applied:
             self.last_reset_applied = self.filter.t_reset
@@ -140,9 +159,32 @@ class EkfNode(Node):
         self.pub_odom.publish(self.last_output)
         self.watch_status(stamp)
 
+    def on_wheel_cmd(self, msg: JointState) -> None:
+        try:
+            self.wheel_cmd_volts = bounded_vector(msg.effort, 4, "/wheel_cmd effort")
+        except RejectedMessage as exc:
+            add_counts(self.rejected, {"wheel_cmd": 1})
+            self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
+
+    def watch_slip(self, stamp: float, omega: np.ndarray) -> np.ndarray | None:
+        """The slip detector's period; the grip speeds to predict with while a wheel slips."""
+        if self.wheel_cmd_volts is None:
+            return None
+        was_slipping = self.slip_watch.slipping
+        if self.slip_watch.update(omega, self.wheel_cmd_volts):
+            self.counters["wheel_slips"] += 1
+            self.get_logger().warn(f"t={stamp:.2f} s: wheel slip: speeds {np.round(omega, 2).tolist()} rad/s, "
+                                   f"predicting with {np.round(self.slip_watch.grip_speeds, 2).tolist()}")
+        elif was_slipping and not self.slip_watch.slipping:
+            self.get_logger().info(f"t={stamp:.2f} s: wheel slip over")
+        return self.slip_watch.grip_speeds
+
     def watch_status(self, stamp: float) -> None:
         initialized = self.filter.t_reset is not None or not self.p["require_initial_pose"]
         mode = self.filter.filter.mode(stamp) if initialized else STATUS_UNINITIALIZED
+        if self.slip_watch.slipping != self.reported_slip:
+            self.reported_slip = self.slip_watch.slipping
+            self.publish_diagnostics()
         if mode != self.status_mode:
             self.status_mode = mode
             if mode == STATUS_OK:
@@ -262,9 +304,13 @@ class EkfNode(Node):
             quarantined = [f"{reader} {h['state']}" for reader, h in status["readers"].items()
                            if h["state"] != READER_OK]
         values.update({"too_old": f.too_old, "discarded_before_reset": f.discarded_before_reset,
-                       "replayed_periods": f.replayed_periods})
-        level = OK if self.status_mode == STATUS_OK and not quarantined else WARN
-        message = self.status_mode + (f"; quarantined: {', '.join(quarantined)}" if quarantined else "")
+                       "replayed_periods": f.replayed_periods, "slip_periods": f.filter.slip_periods,
+                       "wheel_slip": self.slip_watch.slipping,
+                       "slip_detection": "on" if self.wheel_cmd_volts is not None else SLIP_DETECTION_OFF})
+        slipping = self.slip_watch.slipping
+        level = OK if self.status_mode == STATUS_OK and not quarantined and not slipping else WARN
+        message = (self.status_mode + (f"; {STATUS_WHEEL_SLIP}" if slipping else "")
+                   + (f"; quarantined: {', '.join(quarantined)}" if quarantined else ""))
         stamp = sec_to_time(self.last_stamp or 0.0)
         self.pub_diag.publish(make_diagnostics(stamp, NODE_NAME, level, message, values))
 

@@ -41,11 +41,12 @@ def to_time(t: float):
 
 
 def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float, active, slip=lambda t: None,
-              omega_scale: float = 1.0, shadowing_db: float = 2.0, seed: int = 7):
+              omega_scale: float = 1.0, shadowing_db: float = 2.0, seed: int = 7, volts=None, spin=lambda t: 1.0):
     """Start an ekf (tight, known start) under ``name`` and drive it in lockstep: the robot moves with
     the body ``twist`` from ``start`` (plus ``slip(t)`` world velocity the wheels do not see), its wheels
-    reported x omega_scale; readers ``active(t)`` report at 5 Hz. Returns (outputs, truths, diagnostics)
-    with outputs [(stamp, pose, 3x3 covariance)]."""
+    reported x omega_scale x spin(t); readers ``active(t)`` report at 5 Hz; ``volts(t)`` (if given)
+    published on /wheel_cmd before each wheel state (the voltages of the period it ends). Returns
+    (outputs, truths, diagnostics) with outputs [(stamp, pose, 3x3 covariance)]."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import Point32
@@ -60,7 +61,8 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
     ekf = launch("ekf", name, params, remaps=[f"/wheel_states:={prefix}/wheel_states",
                                               f"/zigbee/rssi:={prefix}/zigbee/rssi",
                                               f"/odometry/filtered:={prefix}/odometry/filtered",
-                                              f"/diagnostics:={prefix}/diagnostics"])
+                                              f"/diagnostics:={prefix}/diagnostics",
+                                              f"/wheel_cmd:={prefix}/wheel_cmd"])
     node = rclpy.create_node(f"test_driver_{name}", context=context)
     spinner = tools.Spinner(node)
     outputs: list = []
@@ -77,9 +79,12 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
     spinner.collect(DiagnosticArray, f"{prefix}/diagnostics")
     pub_wheels = node.create_publisher(JointState, f"{prefix}/wheel_states", qos)
     pub_rssi = node.create_publisher(PointCloud, f"{prefix}/zigbee/rssi", qos)
+    pub_cmd = node.create_publisher(JointState, f"{prefix}/wheel_cmd", qos)
     try:
         tools.wait_for_subscribers(pub_wheels, 1, 30.0, "the ekf (wheel states)")
         tools.wait_for_subscribers(pub_rssi, 1, 30.0, "the ekf (rssi)")
+        if volts is not None:
+            tools.wait_for_subscribers(pub_cmd, 1, 30.0, "the ekf (wheel commands)")
         twist = np.asarray(twist, dtype=float)
         omega = wheel_speeds_from_body_twist(twist, RobotParams()) * omega_scale
         emulator = RssiEmulator(READERS, TRUE_A, TRUE_N, shadowing_db=shadowing_db, rng=np.random.default_rng(seed))
@@ -105,10 +110,15 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
                 cloud.channels = [ChannelFloat32(name="rssi_dbm", values=[float(r) for _, r in readings]),
                                   ChannelFloat32(name="reader_id", values=[float(i) for i, _ in readings])]
                 pub_rssi.publish(cloud)
+            if volts is not None:
+                command = JointState(name=["wheel_1", "wheel_2", "wheel_3", "wheel_4"])
+                command.header.stamp = to_time(t)
+                command.effort = [float(v) for v in volts(t)]
+                pub_cmd.publish(command)
             wheels = JointState(name=["wheel_1", "wheel_2", "wheel_3", "wheel_4"])
             wheels.header.stamp = to_time(t)
             wheels.position = [0.0] * 4
-            wheels.velocity = [float(w) for w in omega]
+            wheels.velocity = [float(w) for w in omega * spin(t)]
             arrived.clear()
             count = len(outputs)
             pub_wheels.publish(wheels)
@@ -237,6 +247,44 @@ def test_resets_initial_pose_at_its_stamp_rviz_now_and_the_service_back_to_the_l
     finally:
         spinner.close()
     assert ekf.stop() == 0, ekf.text()[-2000:]
+
+
+def test_without_wheel_cmd_slip_detection_is_off_and_says_so(lockstep_run):
+    _, _, diagnostics = lockstep_run
+    assert diagnostics and all(d["slip_detection"] == "off (no /wheel_cmd)" for d in diagnostics)
+    assert all(d["slip_periods"] == "0" and d["wheel_slip"] == "False" for d in diagnostics)
+
+
+def test_while_the_wheels_spin_on_a_wet_patch_the_estimate_withholds_their_motion(context, launch, tools):
+    """From 2 s to 3 s the wheels report 3x the robot's motion under full voltage (the chassis goes on
+    at its speed): the ekf's slip detector (on /wheel_cmd) flags it within 40 ms, the filter predicts
+    with the speeds from before, /diagnostics says so (WARN), and the estimate does not follow the
+    wheels' extra 0.2 m."""
+    from omniguide_core.fusion import STATUS_WHEEL_SLIP
+    params = RobotParams()
+    start, twist, duration, burst = np.array([3.0, 5.0, 0.0]), np.array([0.1, 0.0, 0.0]), 5.0, (2.0, 3.0)
+    steady = params.viscous_friction * wheel_speeds_from_body_twist(twist, params) / params.motor_gain
+    full = params.voltage_limit * steady / np.max(np.abs(steady))
+    wet = lambda t: burst[0] <= t < burst[1]
+    outputs, truths, diagnostics = drive_ekf(context, launch, tools, "ekf_wheel_slip", twist, start, duration,
+                                             active=lambda t: (0, 1, 2), volts=lambda t: full if wet(t) else steady,
+                                             spin=lambda t: 3.0 if wet(t) else 1.0)
+    pose = np.array([p for _, p, _ in outputs])
+    error = np.hypot(*(pose[:, :2] - truths[:, :2]).T)
+    end_of_burst = int(round(burst[1] / PERIOD))
+    during = [d for d in diagnostics if STATUS_WHEEL_SLIP in d["message"]]
+    final = diagnostics[-1]
+    print(f"\n  ekf wheel slip: error at the burst's end {error[end_of_burst]:.3f} m, max {error.max():.3f} m, "
+          f"slip periods {final['slip_periods']}, slips {final['wheel_slips']}, messages {[d['message'] for d in during]}")
+    assert final["slip_detection"] == "on" and final["wheel_slip"] == "False"
+    assert int(final["wheel_slips"]) == 1
+    assert 95 <= int(final["slip_periods"]) <= 102               # 1 s at 100 Hz, less the detection delay
+    assert during and all(d["level"] == 1 for d in during)         # WARN while it slips
+    # dead reckoning: 0.2 m off by 3 s. Measured: 0.006 m at the burst's end; afterwards the readers
+    # move the estimate within the covariance the withheld motion left (max 0.086 m)
+    assert error[end_of_burst] < 0.02
+    assert error.max() < 0.12
+    assert final["message"] == "ok"
 
 
 def test_one_reader_in_view_corrects_the_drift_a_fix_could_not(context, launch, tools):

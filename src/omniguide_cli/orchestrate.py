@@ -169,6 +169,7 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
     node_params.update(localization)
+    node_params["ekf"]["control_rate_hz"] = float(rate)     # its wheel-slip detector's period
     initializes = bool(localization["ekf"].get("enabled"))
     # The fused run first initializes (2.3.3.5) in the EKF's arbitrary frame, then runs the scenario;
     # an odom or truth run has no initial pose to wait for (controller.yaml's true would hang it).
