@@ -33,6 +33,7 @@ simulator's amplifier clip them to their rails (counted: saturated_commands, cla
 | localizer | /zigbee/rssi | stamps only; the content is omniguide_localization/test/test_localizer_node.py | as the bridge's | rejected_stamp, rejected_out_of_order |
 | localizer | /odom (while it initializes) | as the controller's feedback | as the bridge's | rejected_odometry_invalid, rejected_odometry_stamp, rejected_odometry_out_of_order |
 | ekf | /wheel_states | velocity NaN, +-inf, [], 3 and 5 values, 1e12, 1e308; NaN position (unused: accepted) | as the bridge's | rejected_wheel_states, rejected_wheel_states_stamp, late_wheel_states |
+| ekf | /wheel_cmd | effort NaN, +-inf, [], 3 and 5 values, 1e12, 1e308, then a good one (its slip detector on from then) | none: the latest command is the voltage of the next period | rejected_wheel_cmd, wheel_slips |
 | ekf (tight) | /zigbee/rssi | NaN, inf, 1e12 dBm, unknown reader, a point at 1e30 (Point32 is float32), no channels, lengths that disagree, frame odom | > 1 s ahead or negative: refused; older than history_s (3 s): the filter's too_old | rejected_rssi_* |
 | ekf (loose) | /zigbee/pose | NaN, 1e12, inf and 1e308 covariance, frame odom, zero and asymmetric covariance | as /zigbee/rssi | rejected_fix_invalid, rejected_fix_stamp |
 | ekf | /localization/initial_pose | as the controller's, and a negative-definite covariance | as the controller's | rejected_initial_pose_invalid, rejected_initial_pose_stamp |
@@ -664,7 +665,7 @@ def ekf_battery(ros_env, out: Path, mode: str) -> Run:
     inputs = {"/wheel_states": (JointState, None),
               measurement: (PointCloud if mode == "tight" else PoseWithCovarianceStamped, None),
               "/localization/initial_pose": (PoseWithCovarianceStamped, latched_qos()),
-              "/initialpose": (PoseWithCovarianceStamped, None)}
+              "/initialpose": (PoseWithCovarianceStamped, None), "/wheel_cmd": (JointState, None)}
     with rig(ros_env, out, ["ekf"], params_file, {"/odometry/filtered": Odometry}, inputs) as r:
         good: list[float] = []
 
@@ -703,6 +704,10 @@ def ekf_battery(ros_env, out: Path, mode: str) -> Run:
         r.latched("/localization/initial_pose", pose_with_covariance(init_stamp, reset_pose), period)
         r.send("/initialpose", *(set_field(pose_with_covariance(0.0), path, value) for _, path, value in BAD_RVIZ_POSES),
                pose_with_covariance(time.time(), reset_pose))   # RViz: a wall-clock stamp
+        # late, so that the slip detector runs for 3 periods only: WHEEL_SPEEDS fight each other (all
+        # kinematic residual), which it would call a slip after slip_residual_confirm_s
+        r.send("/wheel_cmd", *(joint_state(good[-1], effort=values) for _, values in BAD_ARRAYS),
+               joint_state(good[-1], effort=GOOD_VOLTS))
         for _ in range(3):
             period()
         estimates = {gh.stamp_s(m): m for _, m in r.probe.received("/odometry/filtered")}
@@ -732,7 +737,8 @@ N_BAD_ARRAYS, N_BAD_STAMPS, N_BAD_ODOMETRY = len(BAD_ARRAYS), len(BAD_STAMPS), l
 EKF_COMMON = {"rejected_wheel_states": N_BAD_ARRAYS, "rejected_wheel_states_stamp": N_BAD_STAMPS,
               "late_wheel_states": 1, "resends": 0,
               "rejected_initial_pose_invalid": len(BAD_INITIAL_POSE) + 1, "rejected_initial_pose_stamp": N_BAD_STAMPS,
-              "rejected_rviz_initialpose_invalid": len(BAD_RVIZ_POSES), "resets": 2}
+              "rejected_rviz_initialpose_invalid": len(BAD_RVIZ_POSES), "resets": 2,
+              "rejected_wheel_cmd": N_BAD_ARRAYS, "wheel_slips": 0}
 EXPECTED_COUNTERS: dict[str, dict[str, int]] = {
     "simulator": {"rejected_voltages": 6, "rejected_voltage_stamps": 2, "stale_voltages": 1, "clamped_voltages": 2,
                   "missed_periods": 0, "periods": len(SIM_SCRIPT)},
@@ -843,6 +849,12 @@ def test_ekf_estimates_once_per_good_period(ekf_tight_run, ekf_loose_run):
     for run in (ekf_tight_run, ekf_loose_run):
         stamps = [gh.stamp_s(m) for m in run.outputs["/odometry/filtered"]]
         assert stamps == pytest.approx(run.facts["good"], abs=1e-9)
+
+
+def test_ekf_slip_detection_runs_on_the_good_wheel_cmd_after_the_bad(ekf_tight_run, ekf_loose_run):
+    for run in (ekf_tight_run, ekf_loose_run):
+        assert run.diagnostics["slip_detection"] == "on"
+        assert run.diagnostics["wheel_slip"] == "False" and run.diagnostics["slip_periods"] == "0"
 
 
 # ------------------------------------------------------------------------------------------
