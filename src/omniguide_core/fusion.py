@@ -102,8 +102,9 @@ class PoseFilterConfig:
     # The robot's true motion in a slip lies between coasting on its last rolling speeds and what
     # the spinning wheels report. Half the gap as one sigma keeps the wheels' version at 2 sigma,
     # inside the 3-sigma gate. Measured on test_sensor_faults' slip bursts (fused max error):
-    # 0.16 m at 0.5, 0.29 m at 1.0, 0.47 m at 2.0; inflating the wheel noise instead while keeping
-    # the wheels' motion did worse than nothing (0.50, 0.61, 0.83 m at x100, x1e3, x1e4; 0.42 m).
+    # 0.14 m at 0.25 (the wheels' version at 4 sigma, beyond the gate), 0.155 m at 0.5, 0.26 m at
+    # 1.0, 0.41 m at 2.0; inflating the wheel noise instead while keeping the wheels' motion did
+    # worse than nothing (0.50, 0.61, 0.83 m at x100, x1e3, x1e4 against 0.42 m).
     slip_withheld_std: float = 0.5
 
     def __post_init__(self) -> None:
