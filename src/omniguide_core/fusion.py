@@ -6,7 +6,9 @@ process noise B Q B^T (2.20) leaves B undefined (erratum 12). Here:
 
 * prediction: X(k) = f(X(k-1), omega(k-1), omega(k)), the RK2 dead-reckoning step (2.14)-(2.15)
   (``dead_reckoning.rk2_step``); F = df/dX; Q = G Q_u G^T with G = df/domega, the wheel-speed
-  noise entering through the odometry input, plus a small floor;
+  noise entering through the odometry input, plus a small floor; while a wheel slips
+  (wheel_slip.WheelSlipDetector) the step is taken on the last rolling wheel speeds and Q grows by
+  the motion withheld (robot_localization's answer to a sensor known bad: trust it less, say so);
 * loose update with a ZigBee position fix, C = [I_2 0] (a fix has no heading), (2.16)-(2.22);
 * pose update, C = I_3 (the thesis's C, for the pose-initialisation result);
 * tight update with one reader's RSSI through h(X) = A_i - 10 n_i log10 |p - T_i|, usable with
