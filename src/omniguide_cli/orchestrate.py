@@ -382,6 +382,10 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=wanted)
     supervisor = start_gate_and_recorder(env, bag_dir, list(graph.nodes))
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    # Explicitly, as ros2 launch does: a process started with SIGINT ignored (a background job of
+    # a script inherits SIG_IGN, and Python then installs no KeyboardInterrupt) must still stop
+    # the graph and finalize the bag on SIGINT.
+    previous_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
     interrupted = None
     began = time.monotonic()
     wall_run_s = 0.0
@@ -405,7 +409,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         interrupted = time.monotonic()
         print("[omniguide] interrupted: stopping the graph", file=sys.stderr, flush=True)
     finally:
-        held = _hold_signals()
+        _hold_signals()
         shutdown_began = interrupted or time.monotonic()
         # The clock first: the loop ends at a period boundary (an interrupted run's bag ends at the
         # signal, not STOP_GRACE_S of simulated time later), and the other nodes answer its last
@@ -415,7 +419,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         exit_codes = graph.stop()
         shutdown_s = time.monotonic() - shutdown_began
         supervisor.close()
-        signal.signal(signal.SIGINT, held[signal.SIGINT])
+        signal.signal(signal.SIGINT, previous_sigint)
         signal.signal(signal.SIGTERM, previous_sigterm)
         if domain_lock is not None:
             domain_lock.close()

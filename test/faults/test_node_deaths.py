@@ -314,7 +314,10 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
     assert det_restart > 1.5 * det_kill
     assert any("restarting zigbee_emulator (#1)" in e for e in events)
     assert back_sim - restarted_sim <= 30.0
-    assert det_back < det_restart and std_back < std_restart
+    # det P, not the position std: fusing again first pins the heading, and the position std may sit
+    # at the filter's steady level (12-13 cm at 4 dB, tight) above the one it had at the restart
+    # (seen in CI: 12.0 -> 13.0 cm while det P fell x0.34).
+    assert det_back < det_restart
     # Odometry alone is good on this line: the error need not grow while predicting, and fusing
     # again brings it back to the readers' noise level, not below it.
     assert worst(error, killed_sim, back_sim + 10.0) < 0.3
