@@ -26,6 +26,8 @@ SUITE = ("test/faults", "test/test_graph_faults.py", "test/test_bag_tools.py", "
 QUICK_SUITE = ("test/faults/test_register_protocol.py",)   # the core-only part that fits in --quick
 MAX_LINES_PER_TEST = 16
 MAX_LINE_CHARS = 600
+# What PyBullet prints on import in every process: not a measurement.
+NOISE_PREFIXES = ("-----", "argv[0]=", "pybullet build time")
 
 
 def run_suite(paths: tuple[str, ...], budget_s: float | None) -> tuple[int, Path, float]:
@@ -57,7 +59,7 @@ def printed_lines(case: ElementTree.Element) -> list[str]:
     lines = []
     for raw in text.splitlines():
         line = raw.strip()
-        if not line or line.startswith("-----") or line in lines:
+        if not line or line.startswith(NOISE_PREFIXES) or line in lines:
             continue
         lines.append(line if len(line) <= MAX_LINE_CHARS else line[:MAX_LINE_CHARS] + " ...")
     return lines[:MAX_LINES_PER_TEST]

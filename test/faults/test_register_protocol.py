@@ -7,6 +7,8 @@ frames, half-open connections and more clients than it admits, and must neither 
 """
 from __future__ import annotations
 
+import collections
+
 import socket
 import struct
 import threading
@@ -35,9 +37,12 @@ def near_valid_frames():
                      magic, op, st.integers(0, 255), offset, value, tail, st.integers(0, 16))
 
 
-@settings(max_examples=100_000, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+FUZZ_FRAMES = 100_000
+
+
+@settings(max_examples=FUZZ_FRAMES, deadline=None, suppress_health_check=list(HealthCheck), database=None)
 @given(frame=st.one_of(st.binary(max_size=24), near_valid_frames()))
-def test_every_frame_gets_a_documented_answer(frame):
+def answer_every_frame(frame, answered: collections.Counter):
     registers = RegisterMap()
     response = handle_request(registers, frame)
     assert len(response) == RESPONSE_LENGTH and response[:2] == MAGIC
@@ -46,6 +51,15 @@ def test_every_frame_gets_a_documented_answer(frame):
     if status == ErrorCode.OK:
         # only a well-formed frame is ever answered OK
         assert frame[:2] == MAGIC and len(frame) == (8 if frame[2] == OP_READ else 12)
+    answered[ErrorCode(status).name] += 1
+
+
+def test_every_frame_gets_a_documented_answer():
+    answered = collections.Counter()
+    answer_every_frame(answered=answered)
+    print(f"[protocol] {sum(answered.values())} fuzzed frames, each answered with a documented code: "
+          f"{dict(answered.most_common())}")
+    assert sum(answered.values()) >= FUZZ_FRAMES and answered["OK"] > 0 and len(answered) > 2
 
 
 @pytest.fixture
