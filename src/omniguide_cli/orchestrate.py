@@ -188,6 +188,12 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
     return node_params
 
 
+def started_nodes(node_params: dict[str, dict[str, Any]]) -> dict[str, tuple[str, str]]:
+    """The nodes a run starts: those its parameters do not disable (localization without fused
+    feedback idles as ``enabled: false`` and is not started at all)."""
+    return {name: exe for name, exe in NODE_EXECUTABLES.items() if node_params[name].get("enabled", True)}
+
+
 def check_run_params(node_params: dict[str, dict[str, Any]]) -> None:
     """Refuse, naming node and key, what a node of the run would refuse at start: every node
     wants every key of its schema (omniguide_core.node_params), and nothing unknown."""
@@ -377,9 +383,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     if bag_dir is not None and bag_dir.exists():
         import shutil
         shutil.rmtree(bag_dir)
-    # Nodes a run does not use (localization without fused feedback) are not started at all.
-    wanted = {name: exe for name, exe in NODE_EXECUTABLES.items() if node_params[name].get("enabled", True)}
-    graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=wanted)
+    graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=started_nodes(node_params))
     supervisor = start_gate_and_recorder(env, bag_dir, list(graph.nodes))
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     # Explicitly, as ros2 launch does: a process started with SIGINT ignored (a background job of

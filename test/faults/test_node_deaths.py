@@ -144,6 +144,21 @@ def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_fol
     assert len(common) > 250 and gap < 0.01
 
 
+FUSED_START = [1.0, 4.0, 0.7853982]   # inside the thesis's readers' triangle
+
+
+def fused_line_params(tmp_path, ekf: dict | None = None):
+    """experiment_line on fused feedback with the EKF started at the true pose (no ZigBee
+    initialization: these tests are about a node dying, not about finding the start)."""
+    return gh.scenario_params_file(
+        "experiment_line", tmp_path, [f"initial_pose={FUSED_START}", "transient_s=1", "controller.feedback=fused"],
+        edits={"simulator": {"duration_s": 0.0},
+               "controller": {"wait_for_initial_pose": False},
+               "localizer": {"auto_initialize": False},
+               "ekf": {"require_initial_pose": False, "initial_pose_guess": FUSED_START,
+                       "initial_std_guess": [0.05, 0.05, 0.02], **(ekf or {})}})
+
+
 # ------------------------------------------------------------------------------------------
 # b: the localizer dies and comes back, then the EKF dies
 # ------------------------------------------------------------------------------------------
@@ -153,14 +168,7 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
-    start = [1.0, 4.0, 0.7853982]   # inside the thesis's readers' triangle
-    params_file, params = gh.scenario_params_file(
-        "experiment_line", tmp_path, [f"initial_pose={start}", "transient_s=1", "controller.feedback=fused"],
-        edits={"simulator": {"duration_s": 0.0},
-               "controller": {"wait_for_initial_pose": False},
-               "localizer": {"auto_initialize": False},
-               "ekf": {"mode": "loose", "require_initial_pose": False, "initial_pose_guess": start,
-                       "initial_std_guess": [0.05, 0.05, 0.02]}})
+    params_file, params = fused_line_params(tmp_path, {"mode": "loose"})
     zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "localizer", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
@@ -240,14 +248,7 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
-    start = [1.0, 4.0, 0.7853982]   # inside the thesis's readers' triangle
-    params_file, params = gh.scenario_params_file(
-        "experiment_line", tmp_path, [f"initial_pose={start}", "transient_s=1", "controller.feedback=fused"],
-        edits={"simulator": {"duration_s": 0.0},
-               "controller": {"wait_for_initial_pose": False},
-               "localizer": {"auto_initialize": False},
-               "ekf": {"require_initial_pose": False, "initial_pose_guess": start,
-                       "initial_std_guess": [0.05, 0.05, 0.02]}})
+    params_file, params = fused_line_params(tmp_path)
     zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
