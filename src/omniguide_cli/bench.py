@@ -83,7 +83,9 @@ def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
         # A run of some benchmarks leaves the header's full run as it was and is listed after it.
         if set(names) == set(BENCHMARKS):
             manifest.update(run)
-            manifest.pop("partial_runs", None)
+            # The full run supersedes earlier runs of its own benchmarks, not the opt-in ones.
+            manifest["partial_runs"] = {key: partial for key, partial in manifest.get("partial_runs", {}).items()
+                                        if not set(partial.get("names", key.split())) <= set(BENCHMARKS)}
         else:
             manifest.setdefault("partial_runs", {})[" ".join(names)] = run
         (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
