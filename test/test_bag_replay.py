@@ -35,6 +35,7 @@ from omniguide_cli import orchestrate
 pytestmark = pytest.mark.ros
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
+REPO = Path(__file__).resolve().parents[1]
 ODOM_FIXTURE = FIXTURES / "via_points_odom"
 FUSED_FIXTURE = FIXTURES / "via_points_fused"
 NS = 1_000_000_000
@@ -83,11 +84,33 @@ def fixture_params(fixture: Path, nodes: list[str], out: Path, edits: dict[str, 
     missing = [n for n in nodes if n not in document]
     assert not missing, f"{fixture / 'params.yaml'} has no section for {missing} (sections: {list(document)})"
     sections = {n: document[n] for n in nodes}
+    added = newer_keys(sections)
+    if added:
+        report(f"keys newer than the fixture, from the shipped config: {added}")
     for node, changes in (edits or {}).items():
         sections[node]["ros__parameters"].update(changes)
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(sections, sort_keys=False))
     return path
+
+
+def newer_keys(sections: dict[str, dict]) -> dict[str, list[str]]:
+    """Fill in (in place) the parameters a node has gained since the fixture was recorded, with
+    the shipped config's values (config/localization.yaml for the localization nodes): every key
+    is required, and a fixture records the keys of its day. Returns node -> keys added."""
+    from omniguide_core.params import load_ros_params
+    shipped_file = {name: "localization.yaml" for name in LOCALIZATION_NODES}
+    added: dict[str, list[str]] = {}
+    for node, section in sections.items():
+        if node not in shipped_file:
+            continue
+        shipped = load_ros_params(REPO / "config" / shipped_file[node], node)
+        given = section["ros__parameters"]
+        new = sorted(k for k in shipped if k not in given)
+        given.update({k: shipped[k] for k in new})
+        if new:
+            added[node] = new
+    return added
 
 
 class NodeProcesses:
