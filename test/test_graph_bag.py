@@ -312,8 +312,15 @@ def test_every_node_answers_each_input_once(run):
     _, _, messages = run
     n = {t: len(messages[t]) for t in CONTROL_RATE_TOPICS}
     report(f"chain counts {n}")
-    # bridge: one /wheel_states and one /odom per /sim/wheel_states (a resend is answered again)
-    assert n["/wheel_states"] == n["/odom"] == n["/sim/wheel_states"] == n["/clock"] == n["/sim/ground_truth"]
+    # bridge: one /wheel_states and one /odom per /sim/wheel_states it got (a resend is answered
+    # again). The simulator resends a period the chain left unanswered: a first period sent before
+    # the bridge's subscription had matched (seen on a loaded machine) reached the bag but not the
+    # bridge, so the bridge may be short by at most the simulator's resends.
+    n_resends = resends(messages)
+    assert n["/sim/wheel_states"] == n["/clock"] == n["/sim/ground_truth"]
+    assert n["/wheel_states"] == n["/odom"]
+    assert n["/sim/wheel_states"] - n_resends <= n["/wheel_states"] <= n["/sim/wheel_states"], \
+        f"{n['/wheel_states']} bridge answers for {n['/sim/wheel_states']} periods sent ({n_resends} resends)"
     # controller: one /wheel_cmd per /odom, plus at most its 0 V answer once feedback stopped
     extra = n["/wheel_cmd"] - n["/odom"]
     assert extra in (0, 1), f"{n['/wheel_cmd']} commands for {n['/odom']} feedback messages"
