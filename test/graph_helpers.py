@@ -7,6 +7,7 @@
 * :func:`start_node_process` - start one node on its own (start-up refusals);
 * :class:`Probe` - an rclpy node of the test's own, in its own context on a given domain, that
   records topics (with wall receive times) and publishes;
+* :func:`start_loop` - wait until the started nodes are wired, then /simulator/start;
 * register-socket and /diagnostics helpers.
 
 The test modules import this file by path (pytest runs with --import-mode=importlib).
@@ -268,6 +269,41 @@ class Probe:
         future = client.call_async(Trigger.Request())
         wait_for(future.done, timeout_s, f"an answer from {service}")
         return future.result()
+
+
+# ------------------------------------------------------------------------------------------
+# Starting the loop
+# ------------------------------------------------------------------------------------------
+
+LOOP_SUBSCRIBERS = ("/wheel_cmd",)            # the bridge's, in every graph that has a simulator
+LOOP_PUBLISHERS = ("/sim/motor_voltage",)     # the bridge's
+
+
+def start_loop(probe: Probe, names: list[str], subscribers: tuple[str, ...] = (),
+               publishers: tuple[str, ...] = (), nodes_timeout_s: float = 90.0) -> None:
+    """Wait until the nodes ``names`` run and the loop is wired, then call /simulator/start.
+
+    Wired: a single /clock publisher, and the bridge's /wheel_cmd subscription and
+    /sim/motor_voltage publisher plus each of ``subscribers`` and ``publishers`` matched by a node
+    other than the probe (the probe's own subscription to a topic it records would otherwise
+    satisfy the wait). A start before then runs the first periods with their readers undiscovered.
+    """
+    probe.wait_for_nodes(names, nodes_timeout_s)
+    probe.wait_for_publishers("/clock", 1)
+    # A second /clock is another simulator on this domain, which would drive this test's nodes too.
+    assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
+    for topic in (*LOOP_SUBSCRIBERS, *subscribers):
+        _wait_for_other_endpoint(probe, probe.node.get_subscriptions_info_by_topic, topic, "subscriber")
+    for topic in (*LOOP_PUBLISHERS, *publishers):
+        _wait_for_other_endpoint(probe, probe.node.get_publishers_info_by_topic, topic, "publisher")
+    assert probe.call_trigger("/simulator/start").success
+
+
+def _wait_for_other_endpoint(probe: Probe, endpoints_on: Callable[[str], list], topic: str, kind: str,
+                             timeout_s: float = 30.0) -> None:
+    own = probe.node.get_name()
+    wait_for(lambda: any(e.node_name != own for e in endpoints_on(topic)), timeout_s,
+             f"a {kind} on {topic} besides the probe")
 
 
 # ------------------------------------------------------------------------------------------

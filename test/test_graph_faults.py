@@ -111,14 +111,8 @@ def rig(ros_domain, ros_env, tmp_path_factory):
             probe.record(topic, msg_type)
         controller = ScriptedController(probe, SCRIPT)
         with gh.Nodes(out, params_file, env, ["simulator", "bridge"]) as nodes:
-            probe.wait_for_nodes(["simulator", "bridge"], NODE_START_TIMEOUT_S)
-            probe.wait_for_publishers("/clock", 1)
-            assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
-            probe.wait_for_subscribers("/wheel_cmd", 1)
-            probe.wait_for_subscribers("/sim/wheel_states", 1)
-            probe.wait_for_publishers("/odom", 1)
-            probe.wait_for_publishers("/sim/motor_voltage", 1)
-            assert probe.call_trigger("/simulator/start").success
+            gh.start_loop(probe, ["simulator", "bridge"], subscribers=("/sim/wheel_states",), publishers=("/odom",),
+                          nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: controller.done, 30.0, "the scripted commands to go out")
             # The silent end trips the watchdog (within ~0.1 s) and the sim runs on at 0 V: wait
             # for a /diagnostics round (1 Hz) of both nodes from after that.
@@ -288,13 +282,8 @@ def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_wi
                                 ("/sim/ground_truth", Odometry)):
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, ["simulator", "bridge", "controller"]) as nodes:
-            probe.wait_for_nodes(["simulator", "bridge", "controller"], NODE_START_TIMEOUT_S)
-            probe.wait_for_publishers("/clock", 1)
-            assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
-            probe.wait_for_subscribers("/wheel_cmd", 2)
-            probe.wait_for_subscribers("/odom", 1)
-            probe.wait_for_publishers("/sim/motor_voltage", 1)
-            assert probe.call_trigger("/simulator/start").success
+            gh.start_loop(probe, ["simulator", "bridge", "controller"], subscribers=("/odom",),
+                          nodes_timeout_s=NODE_START_TIMEOUT_S)
 
             gh.wait_for(lambda: gh.sim_time(probe) >= KILL_AT_SIM_S, 30.0, f"sim time {KILL_AT_SIM_S} s")
             killed_at = time.monotonic()

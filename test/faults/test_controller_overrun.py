@@ -94,13 +94,7 @@ def test_overrunning_controller_skips_its_backlog_trips_the_watchdog_on_a_long_s
         probe.record("/sim/wheel_brake", Bool, LATCHED)
         with gh.wall_clock_bound(85.0, "the overrun test"), \
                 gh.Nodes(tmp_path, params_file, env, names) as nodes:
-            probe.wait_for_nodes(names, NODE_START_TIMEOUT_S)
-            probe.wait_for_publishers("/clock", 1)
-            assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
-            probe.wait_for_subscribers("/wheel_cmd", 1)
-            probe.wait_for_subscribers("/odom", 1)
-            probe.wait_for_publishers("/sim/motor_voltage", 1)
-            assert probe.call_trigger("/simulator/start").success
+            gh.start_loop(probe, names, subscribers=("/odom",), nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: gh.sim_time(probe) >= FIRST_STALL_AT_SIM_S, 30.0, "sim time 5 s")
             pid = nodes.process("controller").pid
             stalls_began_sim = gh.sim_time(probe)   # at most: the probe may lag

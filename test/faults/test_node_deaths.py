@@ -53,15 +53,6 @@ def _diag_status(probe, prefix: str, since_wall: float = 0.0):
     return None
 
 
-def _start(probe, nodes, names):
-    probe.wait_for_nodes(names, NODE_START_TIMEOUT_S)
-    probe.wait_for_publishers("/clock", 1)
-    assert probe.node.count_publishers("/clock") == 1, "another simulator joined this domain"
-    probe.wait_for_subscribers("/wheel_cmd", 1)
-    probe.wait_for_publishers("/sim/motor_voltage", 1)
-    assert probe.call_trigger("/simulator/start").success
-
-
 def _call_until_answered(probe, service: str, attempts: int = 10) -> None:
     """The dead server's endpoints linger in the graph (until their DDS lease ends): a request
     sent before the new server is discovered goes nowhere, so ask again."""
@@ -102,7 +93,7 @@ def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_fol
                                 ("/diagnostics", DiagnosticArray)):
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
-            _start(probe, nodes, names)
+            gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: gh.sim_time(probe) >= 3.0, 30.0, "sim time 3 s")
             killed_at = _kill(nodes, "simulator")
             time_at_kill = gh.sim_time(probe)
@@ -159,26 +150,31 @@ def fused_line_params(tmp_path, ekf: dict | None = None):
                        "initial_std_guess": [0.05, 0.05, 0.02], **(ekf or {})}})
 
 
+def record_fused_topics(probe) -> None:
+    """What tests b and c read: the commands, the fused estimate against the truth, the diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
+    for topic, msg_type in (("/wheel_cmd", JointState), ("/odometry/filtered", Odometry),
+                            ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
+        probe.record(topic, msg_type)
+
+
 # ------------------------------------------------------------------------------------------
 # b: the localizer dies and comes back, then the EKF dies
 # ------------------------------------------------------------------------------------------
 
 def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_stops_the_robot(
         private_domain_env, tmp_path):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
     params_file, params = fused_line_params(tmp_path, {"mode": "loose"})
     zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "localizer", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_b") as probe:
         env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
-        for topic, msg_type in (("/wheel_cmd", JointState), ("/odometry/filtered", Odometry),
-                                ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
-            probe.record(topic, msg_type)
+        record_fused_topics(probe)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
-            _start(probe, nodes, names)
+            gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: gh.sim_time(probe) >= 4.0, 60.0, "sim time 4 s")
             _kill(nodes, "localizer")
             killed_sim = gh.sim_time(probe)
@@ -245,18 +241,13 @@ def _pose_covariance_det(msg) -> float:
 
 def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until_the_restarted_one_reads(
         private_domain_env, tmp_path):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import JointState
     params_file, params = fused_line_params(tmp_path)
     zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_c") as probe:
         env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
-        for topic, msg_type in (("/wheel_cmd", JointState), ("/odometry/filtered", Odometry),
-                                ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
-            probe.record(topic, msg_type)
+        record_fused_topics(probe)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             nodes.graph.restart_policy = "restart"   # what `--restart-policy restart` gives the orchestrator
 
@@ -264,7 +255,7 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
                 status = _diag_status(probe, "omniguide_localization: ekf", since_wall)
                 return status.message if status is not None else ""
 
-            _start(probe, nodes, names)
+            gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: gh.sim_time(probe) >= 8.0 and ekf_status().startswith("ok"), 90.0,
                         "sim time 8 s, the EKF fusing")
             killed_wall = _kill(nodes, "zigbee_emulator")
@@ -344,7 +335,7 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
         for topic, msg_type in (("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
-            _start(probe, nodes, names)
+            gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: gh.sim_time(probe) >= 4.0, 30.0, "sim time 4 s")
             killed_wall = _kill(nodes, "bridge")
             killed_sim = gh.sim_time(probe)   # at most: the probe may lag, so the stop is not flattered

@@ -85,10 +85,7 @@ def test_dropped_delayed_and_reordered_wheel_states_leave_the_ekf_running_and_bo
         ekf = gh.start_node_process("ekf", params_file, env, ["-r", "__node:=ekf", "-r", "/wheel_states:=/faulty/wheel_states"])
         try:
             with gh.Nodes(tmp_path, params_file, env, names) as nodes:
-                probe.wait_for_nodes(names + ["ekf"], 90.0)
-                probe.wait_for_subscribers("/faulty/wheel_states", 1)
-                probe.wait_for_subscribers("/wheel_cmd", 1)
-                assert probe.call_trigger("/simulator/start").success
+                gh.start_loop(probe, names + ["ekf"], subscribers=("/faulty/wheel_states",), nodes_timeout_s=90.0)
 
                 gh.wait_for(lambda: gh.sim_time(probe) >= SIM_S, 120.0, f"{SIM_S:g} s of sim")
                 gh.wait_for(lambda: gh.diagnostic_values(probe.received("/diagnostics"), "omniguide_localization: ekf")
