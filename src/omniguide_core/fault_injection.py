@@ -276,48 +276,70 @@ class FusedRun:
         return float(np.sqrt(np.mean(np.square(self.error[self.between(t_start, t_end)]))))
 
 
+class FusedEstimator:
+    """The localization half of the graph, one control period at a time: the readers (the
+    zigbee_emulator node: the site's true radio, its rates, a FaultSchedule's faults) and the ekf
+    node's tight filter with its WheelSlipDetector. Readings draw from stream [seed, 0], faults
+    from [seed, 1]."""
+
+    def __init__(self, site: RadioSite, params: RobotParams, pose, covariance, dt: float, seed: int = 0,
+                 faults: FaultSchedule = FaultSchedule(), config: Optional[PoseFilterConfig] = None,
+                 slip_detection: bool = True, t: float = 0.0) -> None:
+        self.site = site
+        self.dt = float(dt)
+        self.emulator = RssiEmulator(site.readers, site.true_A, site.true_n, rng=np.random.default_rng([seed, 0]),
+                                     **site.channel)
+        self.schedule = ReadingSchedule([site.rate_hz] * len(site.readers), stagger=True)
+        self.faulty = _FaultyReaders(faults, np.random.default_rng([seed, 1]))
+        self.filter = PoseFilter(params, pose, covariance, config or site.filter_config, t=float(t))
+        self.slip = WheelSlipDetector(params, 1.0 / self.dt, **site.slip_detector) if slip_detection else None
+        self._omega_prev: Optional[np.ndarray] = None
+
+    def step(self, t: float, omega, voltage_before, truth_pose) -> np.ndarray:
+        """Period at ``t``: the wheel speeds ``omega`` [rad/s] measured now, after the voltages
+        ``voltage_before`` [V] of the period that led to them, with the tag at ``truth_pose``.
+        Returns the filter's pose."""
+        omega = np.asarray(omega, dtype=float)
+        if self.slip is not None:
+            self.slip.update(omega, voltage_before)
+        if self._omega_prev is not None:
+            self.filter.predict(self._omega_prev, omega, self.dt, self.slip.grip_speeds if self.slip is not None else None)
+        self._omega_prev = omega
+        _read(self.filter, self.emulator, self.schedule, self.faulty, self.site, truth_pose, float(t))
+        return self.filter.pose
+
+
 def fused_run(route: Route, site: RadioSite, params: RobotParams, faults: FaultSchedule = FaultSchedule(),
               seed: int = 0, wheel_scale_sigma: float = 0.015, wheel_noise: float = 0.1,
               start_std=(0.05, 0.05, math.radians(2.0)), config: Optional[PoseFilterConfig] = None,
               slip_detection: bool = True) -> FusedRun:
-    """The tight EKF on ``route`` with ``faults``, started at the true pose with ``start_std`` (the
-    initialization's result); wheel speeds scaled by N(1, wheel_scale_sigma) per wheel (drawn per
-    seed) plus white noise ``wheel_noise`` [rad/s] per sample (benchmarks/localization.py).
-    ``config`` replaces the site's filter settings. As the ekf node with /wheel_cmd, a
-    WheelSlipDetector (the site's settings) watches the wheel speeds with the voltages of the period
-    that led to them and, while it says slipping, the filter predicts with its grip_speeds;
+    """A :class:`FusedEstimator` on ``route`` with ``faults``, started at the true pose with
+    ``start_std`` (the initialization's result); wheel speeds scaled by N(1, wheel_scale_sigma) per
+    wheel (drawn per seed, stream [seed, 2]) plus white noise ``wheel_noise`` [rad/s] per sample
+    (benchmarks/localization.py). ``config`` replaces the site's filter settings. As the ekf node
+    with /wheel_cmd, the slip detector watches the wheel speeds with the voltages of the period that
+    led to them and, while it says slipping, the filter predicts with its grip_speeds;
     ``slip_detection`` False: the node without /wheel_cmd."""
-    m = len(site.readers)
-    emulator = RssiEmulator(site.readers, site.true_A, site.true_n, rng=np.random.default_rng([seed, 0]),
-                            **site.channel)
-    schedule = ReadingSchedule([site.rate_hz] * m, stagger=True)
-    faulty = _FaultyReaders(faults, np.random.default_rng([seed, 1]))
+    start = route.truth[0]
+    estimator = FusedEstimator(site, params, start, np.diag(np.square(start_std)), route.dt, seed, faults, config,
+                               slip_detection, t=float(route.t[0]))
     wheel_rng = np.random.default_rng([seed, 2])
     scale = wheel_rng.normal(1.0, wheel_scale_sigma, 4)
-    start = route.truth[0]
-    pose_filter = PoseFilter(params, start, np.diag(np.square(start_std)), config or site.filter_config,
-                             t=float(route.t[0]))
     odometry = DeadReckoner(params, initial_pose=start)
     n = len(route.t)
     error, odometry_error, covariance = np.zeros(n), np.zeros(n), np.zeros((n, 3, 3))
     modes = []
-    omega_prev = None
-    slip = WheelSlipDetector(params, 1.0 / route.dt, **site.slip_detector) if slip_detection else None
+    pose_filter = estimator.filter
     for k, t in enumerate(route.t):
         omega = route.omega[k] * scale + wheel_noise * wheel_rng.standard_normal(4)
-        if slip is not None:
-            slip.update(omega, route.voltage[k - 1] if k else np.zeros(4))
-        if omega_prev is not None:
-            pose_filter.predict(omega_prev, omega, route.dt, slip.grip_speeds if slip is not None else None)
-        omega_prev = omega
+        pose = estimator.step(float(t), omega, route.voltage[k - 1] if k else np.zeros(4), route.truth[k])
         odometry.update(omega, route.dt)
-        _read(pose_filter, emulator, schedule, faulty, site, route.truth[k], float(t))
-        error[k] = np.hypot(*(pose_filter.pose[:2] - route.truth[k, :2]))
+        error[k] = np.hypot(*(pose[:2] - route.truth[k, :2]))
         odometry_error[k] = np.hypot(*(odometry.pose[:2] - route.truth[k, :2]))
         covariance[k] = pose_filter.covariance
         modes.append(pose_filter.mode(float(t)))
     return FusedRun(route.t, error, odometry_error, covariance, modes, pose_filter.status(float(route.t[-1])),
-                    faulty.multipath_readings, pose_filter)
+                    estimator.faulty.multipath_readings, pose_filter)
 
 
 def _read(pose_filter: PoseFilter, emulator: RssiEmulator, schedule: ReadingSchedule, faulty: _FaultyReaders,

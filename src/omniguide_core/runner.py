@@ -7,13 +7,19 @@ does). The controller runs at the scenario's rate on the NOMINAL parameters. Fee
 * ``truth``: the plant's pose and velocity;
 * ``odom``: dead reckoning (2.14) from the exact wheel speeds, and the velocity they imply, which is
   what the bridge gives the controller on the graph (without encoder quantisation);
-* ``fused`` (the scenarios' default): the model has no ZigBee; it runs as ``odom`` from the known
-  start, and its metrics say ``odom``.
+* ``fused`` (the scenarios' default): with a ``radio_site``
+  (:func:`~omniguide_core.fault_injection.radio_site_from_config`), the graph's localization half
+  on the core (:class:`~omniguide_core.fault_injection.FusedEstimator`: the readers at their rates
+  and the ekf node's tight filter on the exact wheel speeds), started where a ZigBee
+  initialization would leave it: the true start plus an error drawn from N(0, ``start_std``)
+  (stream [seed, 3]), with that covariance. Without a site the model has no ZigBee: it runs as
+  ``odom`` from the known start, and its metrics say ``odom``.
 
 This is the reference the ROS graph is checked against.
 """
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Sequence
@@ -40,14 +46,27 @@ def scenario_info(scenario: Scenario, nominal: RobotParams) -> dict:
             "transient_s": scenario.transient_s, "beta_true": scenario.robot_params_true(nominal).beta}
 
 
-def model_feedback(feedback: str) -> str:
+INITIALIZATION_STD = (0.05, 0.05, math.radians(2.0))   # [m, m, rad]: a ZigBee initialization's result
+
+
+def model_feedback(feedback: str, radio_site=None) -> str:
     """The feedback the model closes its loop on for a scenario's ``feedback``."""
-    return "odom" if feedback == "fused" else feedback
+    return "odom" if feedback == "fused" and radio_site is None else feedback
+
+
+def _fused_estimator(scenario: Scenario, nominal: RobotParams, radio_site, start_std, period: float):
+    from .fault_injection import FusedEstimator   # pybullet-free path for the other feedbacks
+    start = np.asarray(scenario.initial_pose, dtype=float)
+    error = np.random.default_rng([scenario.seed, 3]).normal(0.0, start_std)
+    return FusedEstimator(radio_site, nominal, start + error, np.diag(np.square(start_std)), period,
+                          seed=scenario.seed)
 
 
 def simulate(scenario: Scenario, nominal: RobotParams | None = None,
-             physics_hz: float = DEFAULT_PHYSICS_HZ) -> RunRecord:
-    """Run ``scenario`` on the core model; one row per control period."""
+             physics_hz: float = DEFAULT_PHYSICS_HZ, radio_site=None,
+             start_std=INITIALIZATION_STD) -> RunRecord:
+    """Run ``scenario`` on the core model; one row per control period. ``radio_site``: close
+    ``fused`` feedback on the EKF (see the module's docstring)."""
     nominal = nominal or RobotParams()
     true_params = scenario.robot_params_true(nominal)
     plant = OmniDynamics(true_params)
@@ -57,8 +76,10 @@ def simulate(scenario: Scenario, nominal: RobotParams | None = None,
     substeps = max(1, int(round(period * physics_hz)))
     dt_physics = period / substeps
     n = int(round(scenario.duration_s / period))
-    feedback = model_feedback(scenario.controller.feedback)
+    feedback = model_feedback(scenario.controller.feedback, radio_site)
     odometry = DeadReckoner(nominal, initial_pose=scenario.initial_pose)
+    estimator = _fused_estimator(scenario, nominal, radio_site, start_std, period) if feedback == "fused" else None
+    voltage = np.zeros(4)
 
     x = np.concatenate([np.asarray(scenario.initial_pose, dtype=float), np.zeros(3)])
     rows = {key: np.zeros((n, width)) for key, width in
@@ -72,14 +93,16 @@ def simulate(scenario: Scenario, nominal: RobotParams | None = None,
         if feedback == "truth":
             state = PlatformState(x[:3].copy(), x[3:].copy())
         else:
-            state = PlatformState(odom_pose, world_velocity_from_wheel_speeds(odom_pose[2], omega, nominal))
+            pose = estimator.step(t, omega, voltage, x[:3]) if estimator is not None else odom_pose
+            state = PlatformState(pose, world_velocity_from_wheel_speeds(pose[2], omega, nominal))
         sample = trajectory.sample(t)
         out = controller.step(state, Reference(sample.pose, sample.velocity, sample.acceleration), period)
         rows["truth"][k], rows["reference"][k], rows["feedback"][k] = x[:3], sample.pose, state.pose
         rows["odom"][k], rows["voltage"][k] = odom_pose, out.voltage
         saturated[k], beta_hat[k] = out.saturated, out.beta_hat
+        voltage = out.voltage
         for _ in range(substeps):
-            x = plant.step(x, out.voltage, dt_physics)
+            x = plant.step(x, voltage, dt_physics)
     return RunRecord(t=np.arange(n) * period, truth_pose=rows["truth"], reference_pose=rows["reference"],
                      feedback_pose=rows["feedback"], voltage=rows["voltage"], saturated=saturated,
                      beta_hat=beta_hat, odom_pose=rows["odom"])

@@ -103,3 +103,48 @@ def test_the_dead_zone_holds_beta_hat_while_tracking_is_good():
     # the graph's default: |eta| stays below 3 mm/s on this smooth route, so beta_hat never moves
     record = simulate(load_scenario("experiment_via_points", ["plant.k=0.009", "duration_s=20"]))
     assert np.ptp(record.beta_hat) == 0.0
+
+
+def _radio_site(scenario):
+    from omniguide_core.fault_injection import radio_site_from_config
+    from omniguide_core.scenario import scenarios_dir
+    z = scenario.zigbee
+    return radio_site_from_config(scenarios_dir().parent, z.readers, z.shadowing_db, z.rate_hz)
+
+
+def _fused_error_cm(record, after_s: float) -> np.ndarray:
+    after = record.t >= after_s
+    return 100.0 * np.hypot(*(record.feedback_pose[after, :2] - record.truth_pose[after, :2]).T)
+
+
+def test_fused_feedback_with_a_radio_site_closes_the_loop_on_the_ekf():
+    scenario = load_scenario("experiment_via_points", ["duration_s=30"])
+    site = _radio_site(scenario)
+    fused = simulate(scenario, physics_hz=100.0, radio_site=site)
+    odom = simulate(load_scenario("experiment_via_points", ["duration_s=30", "controller.feedback=odom"]),
+                    physics_hz=100.0)
+    error = _fused_error_cm(fused, scenario.transient_s)
+    # the loop follows the EKF's pose: centimetres off the truth, where exact odometry is not
+    assert 0.5 < np.sqrt(np.mean(error ** 2)) < 20.0
+    assert np.max(_fused_error_cm(odom, scenario.transient_s)) < 0.05
+    # ... so the robot tracks the reference about as well as the EKF knows where it is
+    tracking = tracking_metrics(fused, scenario.transient_s)["mean_cm"]
+    assert 0.3 * np.mean(error) < tracking < 3.0 * np.mean(error)
+    # the start is an initialization's, not the truth: the first fused pose is off by its drawn error
+    assert 0.1 < 100.0 * np.hypot(*(fused.feedback_pose[0, :2] - fused.truth_pose[0, :2])) < 25.0
+
+
+def test_fused_model_runs_repeat_for_a_seed_and_differ_across_seeds():
+    def run(seed: int):
+        scenario = load_scenario("experiment_via_points", ["duration_s=10", f"seed={seed}"])
+        return simulate(scenario, physics_hz=100.0, radio_site=_radio_site(scenario)).feedback_pose
+    first, again, other = run(1), run(1), run(2)
+    np.testing.assert_array_equal(first, again)
+    assert np.max(np.abs(first - other)) > 1e-3
+
+
+def test_fused_feedback_without_a_radio_site_runs_as_odom():
+    fused = simulate(load_scenario("experiment_via_points", ["duration_s=8"]), physics_hz=100.0)
+    odom = simulate(load_scenario("experiment_via_points", ["duration_s=8", "controller.feedback=odom"]),
+                    physics_hz=100.0)
+    np.testing.assert_array_equal(fused.feedback_pose, odom.feedback_pose)
