@@ -45,7 +45,7 @@ def _finite_vector(name: str, value: np.ndarray | list[float], size: int) -> np.
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
         raise DeadReckoningError(f"'{name}' must have shape ({size},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise DeadReckoningError(f"'{name}' must be finite, got {array}")
     return array
 

@@ -32,7 +32,7 @@ def as_finite_vector(name: str, value: ArrayLike, size: int) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
         raise KinematicsInputError(f"'{name}' must have shape ({size},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise KinematicsInputError(f"'{name}' must be finite, got {array}")
     return array
 
