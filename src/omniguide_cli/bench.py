@@ -5,9 +5,10 @@ with a wall-time limit, so one that hangs cannot hold up the rest. RESULTS.md is
 from the JSON documents in OUT (every benchmark module renders its own section): a full run
 (not --quick) rewrites docs/RESULTS.md; a quick run writes OUT/RESULTS.md only.
 
-The default set (BENCHMARKS) stays under 20 minutes. Opt-in benchmarks (OPT_IN: hours of
-simulated time) run only when named, take ``--duration`` (simulated seconds), and get a
-wall-time limit that follows it; their JSON in OUT gets a section like any other.
+The default set (BENCHMARKS) stays under 20 minutes. Opt-in benchmarks (OPT_IN: longer runs)
+run only when named; those of BY_DURATION take ``--duration`` (simulated seconds) and get a
+wall-time limit that follows it, the others a fixed one; their JSON in OUT gets a section like
+any other.
 """
 from __future__ import annotations
 
@@ -29,15 +30,16 @@ BENCHMARKS = ("control_law", "physics", "localization", "loop", "cost", "accurac
 # Wall-time limits [s]; they add up to under 20 minutes (3 with --quick). Each benchmark gets a budget a
 # little below its limit and skips (and reports) the runs that would not fit, so a loaded machine
 # gives fewer results rather than none.
-LIMIT_S = {"control_law": 30, "physics": 30, "localization": 90, "loop": 110, "cost": 180, "accuracy": 740}
-QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 30, "loop": 40, "cost": 30, "accuracy": 65}
+LIMIT_S = {"control_law": 15, "physics": 15, "localization": 70, "loop": 110, "cost": 180, "accuracy": 790}
+QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 20, "loop": 35, "cost": 25, "accuracy": 80}
 # Opt-in: run only when named. Each takes --duration S (default: its module's DEFAULT_DURATION_S,
 # QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
 # lockstep real-time factor of 0.5, a loaded machine) plus OPT_IN_STARTUP_S.
-OPT_IN = ("long_run", "fused_graph", "reliability")
+OPT_IN = ("long_run", "fused_graph", "reliability", "monte_carlo")
 # Opt-in benchmarks whose length is simulated time (--duration); the others have a fixed limit.
 BY_DURATION = ("long_run", "fused_graph")
 LIMIT_S["reliability"], QUICK_LIMIT_S["reliability"] = 1800, 240   # the fault suite, once
+LIMIT_S["monte_carlo"], QUICK_LIMIT_S["monte_carlo"] = 1500, 90     # every law's Monte Carlo on the model
 OPT_IN_WALL_PER_SIM_S = 2.0
 OPT_IN_STARTUP_S = 300.0
 MANIFEST = "bench_run.json"
