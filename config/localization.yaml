@@ -96,3 +96,4 @@ ekf:
     slip_residual: 0.25
     slip_confirm_s: 0.03
     slip_residual_confirm_s: 0.3
+    wheel_cmd_timeout_s: 0.1     # config/bridge.yaml's watchdog: an older /wheel_cmd means 0 V (the run's, per run)

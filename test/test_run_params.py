@@ -37,3 +37,12 @@ def test_a_scenario_without_a_controller_section_runs_fused(tmp_path):
                     "trajectory: {type: regulation, goal: [3.8, 4.0, 0.0]}\n")
     params = orchestrate.build_run_params(load_scenario(path), path, "lockstep")
     assert params["controller"]["feedback"] == "fused" and params["controller"]["wait_for_initial_pose"] is True
+
+
+def test_the_ekf_takes_a_wheel_cmd_older_than_the_bridges_watchdog_for_0_v(tmp_path):
+    scenario = load_scenario("experiment_via_points")
+    realtime = orchestrate.build_run_params(scenario, tmp_path / "scenario.yaml", "realtime")
+    assert realtime["ekf"]["wheel_cmd_timeout_s"] == realtime["bridge"]["watchdog_timeout_ms"] / 1000.0 == 0.1
+    lockstep = orchestrate.build_run_params(scenario, tmp_path / "scenario.yaml", "lockstep")
+    orchestrate.relax_watchdog_for_lockstep(lockstep)
+    assert lockstep["ekf"]["wheel_cmd_timeout_s"] == lockstep["bridge"]["watchdog_timeout_ms"] / 1000.0 > 0.1

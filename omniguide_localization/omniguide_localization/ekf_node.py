@@ -27,7 +27,9 @@ Wheel slip: the bridge's detector (omniguide_core.wheel_slip.WheelSlipDetector) 
 the period that ends at the next wheel state). While it says slipping, the filter predicts with the
 last rolling wheel speeds and grows its covariance by the wheel motion it withholds
 (PoseFilter.predict), and /diagnostics says so (WARN). Without any /wheel_cmd yet (a bag without
-it) slip detection is off, and /diagnostics says that.
+it) slip detection is off, and /diagnostics says that. A /wheel_cmd older than ``wheel_cmd_timeout_s``
+(the bridge's watchdog: past it the bridge has put every motor at 0 V) is not what drives the
+wheels: the detector is given 0 V, and the periods are counted (stale_wheel_cmd_periods).
 """
 from __future__ import annotations
 
@@ -70,7 +72,8 @@ class EkfNode(Node):
         p = declare_and_read(self, SCHEMA)
         self.p = p
         self.counters: dict[str, int] = {"periods": 0, "resends": 0, "late_wheel_states": 0, "resets": 0,
-                                         "measurements_before_init": 0, "wheel_slips": 0}
+                                         "measurements_before_init": 0, "wheel_slips": 0,
+                                         "stale_wheel_cmd_periods": 0}
         self.rejected: dict[str, int] = {}
         if not p["enabled"]:
             self.get_logger().info("ekf disabled (enabled: false)")
@@ -101,6 +104,7 @@ class EkfNode(Node):
         self.last_reset_applied: float | None = None
         self.last_output: Odometry | None = None
         self.wheel_cmd_volts: np.ndarray | None = None      # None: no /wheel_cmd yet, slip detection off
+        self.wheel_cmd_stamp = -math.inf
         self.reported_slip = False
         self.status_mode = STATUS_UNINITIALIZED if not self.initialized else STATUS_OK
 
@@ -161,17 +165,32 @@ class EkfNode(Node):
 
     def on_wheel_cmd(self, msg: JointState) -> None:
         try:
-            self.wheel_cmd_volts = bounded_vector(msg.effort, 4, "/wheel_cmd effort")
+            volts = bounded_vector(msg.effort, 4, "/wheel_cmd effort")
         except RejectedMessage as exc:
             add_counts(self.rejected, {"wheel_cmd": 1})
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        stamp = time_to_sec(msg.header.stamp)
+        if self._refuse_bad_stamp(stamp, "/wheel_cmd", "wheel_cmd_stamp"):
+            return
+        self.wheel_cmd_volts, self.wheel_cmd_stamp = volts, max(stamp, self.wheel_cmd_stamp)
+
+    def applied_volts(self, stamp: float) -> np.ndarray:
+        """The voltages over the period ending at ``stamp``: the last /wheel_cmd's, or 0 V once it is
+        older than the bridge's watchdog."""
+        if stamp - self.wheel_cmd_stamp <= self.p["wheel_cmd_timeout_s"]:
+            return self.wheel_cmd_volts
+        self.counters["stale_wheel_cmd_periods"] += 1
+        self.get_logger().warn(f"t={stamp:.2f} s: /wheel_cmd is {stamp - self.wheel_cmd_stamp:.2f} s old: "
+                               "the slip detector assumes the watchdog's 0 V", throttle_duration_sec=5.0)
+        return np.zeros(4)
 
     def watch_slip(self, stamp: float, omega: np.ndarray) -> np.ndarray | None:
         """The slip detector's period; the grip speeds to predict with while a wheel slips."""
         if self.wheel_cmd_volts is None:
             return None
         was_slipping = self.slip_watch.slipping
-        if self.slip_watch.update(omega, self.wheel_cmd_volts):
+        if self.slip_watch.update(omega, self.applied_volts(stamp)):
             self.counters["wheel_slips"] += 1
             self.get_logger().warn(f"t={stamp:.2f} s: wheel slip: speeds {np.round(omega, 2).tolist()} rad/s, "
                                    f"predicting with {np.round(self.slip_watch.grip_speeds, 2).tolist()}")

@@ -41,11 +41,13 @@ def to_time(t: float):
 
 
 def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float, active, slip=lambda t: None,
-              omega_scale: float = 1.0, shadowing_db: float = 2.0, seed: int = 7, volts=None, spin=lambda t: 1.0):
+              omega_scale: float = 1.0, shadowing_db: float = 2.0, seed: int = 7, volts=None, spin=lambda t: 1.0,
+              extra_params=None):
     """Start an ekf (tight, known start) under ``name`` and drive it in lockstep: the robot moves with
     the body ``twist`` from ``start`` (plus ``slip(t)`` world velocity the wheels do not see), its wheels
     reported x omega_scale x spin(t); readers ``active(t)`` report at 5 Hz; ``volts(t)`` (if given)
-    published on /wheel_cmd before each wheel state (the voltages of the period it ends). Returns
+    published on /wheel_cmd before each wheel state (the voltages of the period it ends; None: nothing
+    published), ``extra_params`` over the ekf's parameters. Returns
     (outputs, truths, diagnostics) with outputs [(stamp, pose, 3x3 covariance)]."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -56,7 +58,7 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
     params = {"mode": "tight", "require_initial_pose": False, "initial_pose_guess": list(map(float, start)),
               "initial_std_guess": [0.05, 0.05, 0.03], "readers": READERS.ravel().tolist(),
               "calibrated_readers": [float(v) for r, a, n in zip(READERS, TRUE_A, TRUE_N) for v in (*r, a, n, 2.0)],
-              "tag_height": TAG, "output_smoothing_s": 0.0, "use_sim_time": False}
+              "tag_height": TAG, "output_smoothing_s": 0.0, "use_sim_time": False, **(extra_params or {})}
     prefix = f"/{name}"
     ekf = launch("ekf", name, params, remaps=[f"/wheel_states:={prefix}/wheel_states",
                                               f"/zigbee/rssi:={prefix}/zigbee/rssi",
@@ -110,7 +112,7 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
                 cloud.channels = [ChannelFloat32(name="rssi_dbm", values=[float(r) for _, r in readings]),
                                   ChannelFloat32(name="reader_id", values=[float(i) for i, _ in readings])]
                 pub_rssi.publish(cloud)
-            if volts is not None:
+            if volts is not None and volts(t) is not None:
                 command = JointState(name=["wheel_1", "wheel_2", "wheel_3", "wheel_4"])
                 command.header.stamp = to_time(t)
                 command.effort = [float(v) for v in volts(t)]
@@ -285,6 +287,38 @@ def test_while_the_wheels_spin_on_a_wet_patch_the_estimate_withholds_their_motio
     assert error[end_of_burst] < 0.02
     assert error.max() < 0.12
     assert final["message"] == "ok"
+
+
+def test_a_wheel_cmd_older_than_the_watchdog_is_taken_for_0_v_so_a_shove_is_not_slip(context, launch, tools):
+    """The controller dies at 2 s with 24 V on the motors; the bridge's watchdog puts them at 0 V. From
+    2.5 s to 3.5 s someone pushes the robot at three times its speed: the wheels roll with it. An ekf
+    that trusted the last /wheel_cmd would see wheels outrunning a 24 V rolling robot, call it slip and
+    withhold the motion the wheels measure; this one takes the stale command for 0 V, and follows."""
+    params = RobotParams()
+    start, twist, duration, shove = np.array([3.0, 5.0, 0.0]), np.array([0.1, 0.0, 0.0]), 5.0, (2.5, 3.5)
+    steady = params.viscous_friction * wheel_speeds_from_body_twist(twist, params) / params.motor_gain
+    full = params.voltage_limit * steady / np.max(np.abs(steady))
+    pushed = lambda t: shove[0] <= t < shove[1]
+    runs = {}
+    for name, extra in (("ekf_stale_cmd", None), ("ekf_trusting_cmd", {"wheel_cmd_timeout_s": 1000.0})):
+        outputs, truths, diagnostics = drive_ekf(
+            context, launch, tools, name, twist, start, duration, active=lambda t: (0, 1, 2),
+            volts=lambda t: full if t < 2.0 else None, spin=lambda t: 3.0 if pushed(t) else 1.0,
+            slip=lambda t: np.array([0.2, 0.0, 0.0]) if pushed(t) else None, extra_params=extra)
+        pose = np.array([p for _, p, _ in outputs])
+        runs[name] = (np.hypot(*(pose[:, :2] - np.asarray(truths)[:, :2]).T), diagnostics[-1])
+    error, final = runs["ekf_stale_cmd"]
+    trusting_error, trusting = runs["ekf_trusting_cmd"]
+    end_of_shove = int(round(shove[1] / PERIOD))
+    print(f"\n  stale /wheel_cmd: error at the shove's end {error[end_of_shove]:.3f} m (trusting the last command: "
+          f"{trusting_error[end_of_shove]:.3f} m, slips {trusting['wheel_slips']}); stale periods "
+          f"{final['stale_wheel_cmd_periods']}")
+    assert int(final["wheel_slips"]) == 0 and int(final["slip_periods"]) == 0
+    # every period from 2.1 s (the last command at 1.99 s plus the 0.1 s watchdog) to the end
+    assert 285 <= int(final["stale_wheel_cmd_periods"]) <= 291
+    assert error[end_of_shove] < 0.05                  # measured 0.018 m
+    # the contrast: the same run with the watchdog out of the picture withholds the shove
+    assert int(trusting["wheel_slips"]) >= 1 and trusting_error[end_of_shove] > 0.1
 
 
 def test_one_reader_in_view_corrects_the_drift_a_fix_could_not(context, launch, tools):

@@ -170,6 +170,7 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
     node_params.update(localization)
     node_params["ekf"]["control_rate_hz"] = float(rate)     # its wheel-slip detector's period
+    follow_bridge_watchdog(node_params)
     initializes = bool(localization["ekf"].get("enabled"))
     # The fused run first initializes (2.3.3.5) in the EKF's arbitrary frame, then runs the scenario;
     # an odom or truth run has no initial pose to wait for (controller.yaml's true would hang it).
@@ -206,6 +207,12 @@ def check_run_params(node_params: dict[str, dict[str, Any]]) -> None:
             raise ParameterError(f"run parameters of node '{name}': {exc}") from exc
 
 
+def follow_bridge_watchdog(node_params: dict[str, dict[str, Any]]) -> None:
+    """The EKF takes a /wheel_cmd older than the bridge's watchdog for 0 V (in place)."""
+    if "ekf" in node_params and "bridge" in node_params:
+        node_params["ekf"]["wheel_cmd_timeout_s"] = node_params["bridge"]["watchdog_timeout_ms"] / 1000.0
+
+
 def relax_watchdog_for_lockstep(node_params: dict[str, dict[str, Any]]) -> None:
     """Give the bridge's watchdog at least LOCKSTEP_WATCHDOG_TIMEOUT_MS (in place), for a lockstep run.
 
@@ -214,6 +221,7 @@ def relax_watchdog_for_lockstep(node_params: dict[str, dict[str, Any]]) -> None:
     then would hand the sim a 0 V period and break determinism."""
     bridge = node_params["bridge"]
     bridge["watchdog_timeout_ms"] = max(int(bridge["watchdog_timeout_ms"]), LOCKSTEP_WATCHDOG_TIMEOUT_MS)
+    follow_bridge_watchdog(node_params)
 
 
 def write_params_file(path: Path, node_params: dict[str, dict[str, Any]]) -> None:

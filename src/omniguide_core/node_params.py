@@ -317,9 +317,10 @@ EKF = _ENABLED | ROBOT | _LAYOUT | schema("localization.yaml", {
     "slip_residual": 0.25,
     "slip_confirm_s": 0.03,
     "slip_residual_confirm_s": 0.3,
+    "wheel_cmd_timeout_s": 0.1,      # the bridge's watchdog_timeout_ms: an older /wheel_cmd means 0 V (per run)
 }, positive=("zigbee_timeout_s", "gate_sigma", "history_s", "max_position_std", "max_heading_std",
              "initial_std_guess", "control_rate_hz", "slip_window_s", "slip_accel_margin", "slip_residual", "slip_confirm_s",
-             "slip_residual_confirm_s"),
+             "slip_residual_confirm_s", "wheel_cmd_timeout_s"),
    non_negative=("wheel_noise_floor", "wheel_noise_slope", "process_noise_floor", "initial_position_std_min_m",
                  "initial_heading_std_min_rad", "fix_delay_s", "rssi_delay_s", "output_smoothing_s",
                  "slip_withheld_std"),
