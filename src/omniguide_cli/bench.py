@@ -30,7 +30,7 @@ BENCHMARKS = ("control_law", "physics", "localization", "loop", "cost", "accurac
 # Wall-time limits [s]; they add up to under 20 minutes (3 with --quick). Each benchmark gets a budget a
 # little below its limit and skips (and reports) the runs that would not fit, so a loaded machine
 # gives fewer results rather than none.
-LIMIT_S = {"control_law": 15, "physics": 15, "localization": 70, "loop": 110, "cost": 180, "accuracy": 790}
+LIMIT_S = {"control_law": 15, "physics": 15, "localization": 90, "loop": 110, "cost": 180, "accuracy": 770}
 QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 20, "loop": 35, "cost": 25, "accuracy": 80}
 # Opt-in: run only when named. Each takes --duration S (default: its module's DEFAULT_DURATION_S,
 # QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
