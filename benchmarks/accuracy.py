@@ -277,7 +277,7 @@ def main() -> None:
 
 # ------------------------------------------------------------------------------ Markdown
 
-def _pm(stats: dict, digits: int = 3) -> str:
+def plus_minus(stats: dict, digits: int = 3) -> str:
     return f"{stats['mean']:.{digits}g} ± {stats['std']:.{digits}g} (n={stats['n']})"
 
 
@@ -318,10 +318,10 @@ def render(document: dict) -> str:
             mc = model["monte_carlo"].get(name)
             no_mc = ("no MC" if feedback == "truth" else "not run (time budget)"
                      if controller in model.get("mc_controllers", ["adaptive"]) else "monte_carlo")
-            fused_rms = "" if "fused_rms_cm" not in d else (_pm(mc["fused_rms_cm"]) if mc else d["fused_rms_cm"])
+            fused_rms = "" if "fused_rms_cm" not in d else (plus_minus(mc["fused_rms_cm"]) if mc else d["fused_rms_cm"])
             rows.append([controller, feedback, plant, d["mean_cm"], d["std_cm"], d["cross_track_mean_cm"],
                          d["cross_track_std_cm"], d["whole_mean_cm"], d["whole_cross_track_mean_cm"],
-                         _pm(mc["mean_cm"]) if mc else no_mc, _pm(mc["cross_track_mean_cm"]) if mc else no_mc,
+                         plus_minus(mc["mean_cm"]) if mc else no_mc, plus_minus(mc["cross_track_mean_cm"]) if mc else no_mc,
                          fused_rms, d["saturated_fraction"]])
         lines += ["", f"**{scenario}** (thesis Table {thesis['table']}: mean {thesis['mean_cm']} cm, std "
                       f"{thesis['std_cm']} cm), core model:", "",
@@ -404,7 +404,7 @@ def _verdict(r: dict) -> str:
     fused = [(scenario, mc.get(f"{scenario}/adaptive/fused/nominal")) for scenario in SCENARIOS]
     if all(stats for _, stats in fused):
         parts.append("with fused feedback on the model (adaptive, nominal plant, Monte Carlo) the tracking error is "
-                     + " and ".join(f"{stats['mean_cm']['mean']:.3g} ± {stats['mean_cm']['std']:.2g} cm on {scenario} "
+                     + " and ".join(f"{stats['mean_cm']['mean']:.3g} ± {stats['mean_cm']['std']:.3g} cm on {scenario} "
                                     f"(fused pose {stats['fused_rms_cm']['mean']:.3g} cm rms; thesis "
                                     f"{r['thesis'][scenario]['mean_cm']} cm)" for scenario, stats in fused)
                      + ": with exact odometry the loop follows the EKF's own error, which the ZigBee fixes set")

@@ -64,9 +64,9 @@ def render(document: dict) -> str:
                     if c is None:
                         rows.append([law, feedback, plant, "not run (time budget)", "", "", ""])
                         continue
-                    rows.append([law, feedback, plant, accuracy._pm(c["mean_cm"]), accuracy._pm(c["cross_track_mean_cm"]),
-                                 accuracy._pm(c["whole_mean_cm"]),
-                                 accuracy._pm(c["fused_rms_cm"]) if "fused_rms_cm" in c else ""])
+                    rows.append([law, feedback, plant, accuracy.plus_minus(c["mean_cm"]), accuracy.plus_minus(c["cross_track_mean_cm"]),
+                                 accuracy.plus_minus(c["whole_mean_cm"]),
+                                 accuracy.plus_minus(c["fused_rms_cm"]) if "fused_rms_cm" in c else ""])
         lines += ["", f"**{scenario}** (thesis Table {thesis['table']}: mean {thesis['mean_cm']} cm, std {thesis['std_cm']} cm):",
                   "", common.table(["controller", "feedback", "plant", "t-idx mean after", "x-track mean after",
                                     "t-idx mean whole", "fused rms after"], rows)]
