@@ -14,7 +14,9 @@ ZigBee updates, gated on the Mahalanobis distance (``gate_sigma``):
   biased while the others agree, is quarantined, and /diagnostics names it (level WARN).
 A measurement is fused at its own stamp once the filter is ``fix_delay_s`` / ``rssi_delay_s`` past it
 (:class:`omniguide_core.localization.LaggedPoseFilter`), so the output does not depend on how
-fast the ZigBee chain happened to deliver: lockstep runs repeat.
+fast the ZigBee chain happened to deliver within that delay: lockstep runs repeat. A measurement
+that comes later is still fused at its stamp, but the periods since went out without it: counted
+in ``late`` on /diagnostics.
 
 Before an initial pose, the filter dead-reckons from ``initial_pose_guess`` with a large covariance
 and fuses nothing (the controller needs a pose to execute the initialization move). Resets: a
@@ -322,7 +324,7 @@ class EkfNode(Node):
                 values.update({f"reader {reader} {key}": value for key, value in health.items()})
             quarantined = [f"{reader} {h['state']}" for reader, h in status["readers"].items()
                            if h["state"] != READER_OK]
-        values.update({"too_old": f.too_old, "discarded_before_reset": f.discarded_before_reset,
+        values.update({"too_old": f.too_old, "late": f.late, "discarded_before_reset": f.discarded_before_reset,
                        "replayed_periods": f.replayed_periods, "slip_periods": f.filter.slip_periods,
                        "wheel_slip": self.slip_watch.slipping,
                        "slip_detection": "on" if self.wheel_cmd_volts is not None else SLIP_DETECTION_OFF})

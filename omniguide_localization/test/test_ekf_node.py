@@ -314,8 +314,9 @@ def test_a_wheel_cmd_older_than_the_watchdog_is_taken_for_0_v_so_a_shove_is_not_
           f"{trusting_error[end_of_shove]:.3f} m, slips {trusting['wheel_slips']}); stale periods "
           f"{final['stale_wheel_cmd_periods']}")
     assert int(final["wheel_slips"]) == 0 and int(final["slip_periods"]) == 0
-    # every period from 2.1 s (the last command at 1.99 s plus the 0.1 s watchdog) to the end
-    assert 285 <= int(final["stale_wheel_cmd_periods"]) <= 291
+    # every period from 2.1 s (the last command at 1.99 s plus the 0.1 s watchdog) to the last diagnostics
+    stale_expected = (final["stamp"] - 2.09) / PERIOD
+    assert abs(int(final["stale_wheel_cmd_periods"]) - stale_expected) <= 2, (final["stamp"], stale_expected)
     assert error[end_of_shove] < 0.05                  # measured 0.018 m
     # the contrast: the same run with the watchdog out of the picture withholds the shove
     assert int(trusting["wheel_slips"]) >= 1 and trusting_error[end_of_shove] > 0.1

@@ -196,11 +196,12 @@ def _fix_update(xy, t):
 def test_a_measurement_counts_at_its_stamp_however_late_it_arrives_within_the_delay():
     omega = wheel_speeds_from_body_twist((0.2, 0.05, 0.1), PARAMS)
     results = []
-    for arrival in (40, 45, 49):                     # stamped at period 40, delay 10 periods
+    for arrival in (40, 45, 50):                     # stamped at period 40, delay 10 periods: due at period 50
         lagged = L.LaggedPoseFilter(PoseFilter(PARAMS, [0, 0, 0], np.eye(3) * 0.01), delay_s=0.1, history_s=1.0)
         _drive(lagged, 100, omega, hook=lambda k, a=arrival, f=lagged: f.add(0.40, _fix_update([0.1, 0.05], 0.40))
                if k == a else None)
         results.append((lagged.pose, lagged.covariance))
+        assert lagged.late == 0
     for pose, covariance in results[1:]:
         assert np.array_equal(pose, results[0][0]) and np.array_equal(covariance, results[0][1])
     # and it is the same as fusing at period 40 directly
@@ -211,6 +212,21 @@ def test_a_measurement_counts_at_its_stamp_however_late_it_arrives_within_the_de
             direct.update_position_fix(np.array([0.1, 0.05]), np.diag([0.04, 0.04]), 0.40)
     assert np.allclose(results[0][0], direct.pose, atol=1e-12)
     assert np.allclose(results[0][1], direct.covariance, atol=1e-12)
+
+
+def test_a_measurement_arriving_after_its_due_period_is_fused_at_its_stamp_and_counted_late():
+    omega = wheel_speeds_from_body_twist((0.2, 0.05, 0.1), PARAMS)
+    runs = {}
+    for arrival in (50, 51, 70):                     # due at period 50: 51 and 70 come after it went out
+        lagged = L.LaggedPoseFilter(PoseFilter(PARAMS, [0, 0, 0], np.eye(3) * 0.01), delay_s=0.1, history_s=1.0)
+        outputs = []
+        _drive(lagged, 100, omega, hook=lambda k, a=arrival, f=lagged: (
+            f.add(0.40, _fix_update([0.1, 0.05], 0.40)) if k == a else None, outputs.append(f.pose)))
+        runs[arrival] = (lagged.late, lagged.pose, np.array(outputs))
+    assert [runs[a][0] for a in (50, 51, 70)] == [0, 1, 1]
+    # the final estimate is the same (fused at its stamp), the periods between went out without it
+    assert np.allclose(runs[70][1], runs[50][1], atol=1e-12)
+    assert np.max(np.abs(runs[70][2][52:70] - runs[50][2][52:70])) > 1e-4
 
 
 def test_a_measurement_older_than_the_history_is_dropped():

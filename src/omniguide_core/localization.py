@@ -637,8 +637,10 @@ class LaggedPoseFilter:
     returns to the last period at or before s (kept for ``history_s``), fuses it there and predicts
     forward again with the recorded wheel speeds. So the estimate at period t depends exactly on the
     measurements stamped <= t - delay_s, whatever order and latency they arrived with (provided they
-    arrived within delay_s): a lockstep run repeats bit for bit. A measurement older than the
-    history is dropped and counted in ``too_old``.
+    arrived within delay_s): a lockstep run repeats bit for bit. One that arrives after the period
+    it was due at is still fused at its stamp, but the periods since went out without it: counted
+    in ``late`` (a lockstep run with late measurements need not repeat). A measurement older than
+    the history is dropped and counted in ``too_old``.
 
     A reset (initial pose) can be scheduled at a stamp: it takes effect at the first period at or
     after it, and measurements stamped before it are discarded.
@@ -656,6 +658,7 @@ class LaggedPoseFilter:
         self._scheduled_reset: Optional[tuple[float, np.ndarray, np.ndarray]] = None
         self.t_reset: Optional[float] = None
         self.too_old = 0
+        self.late = 0
         self.discarded_before_reset = 0
         self.replayed_periods = 0
 
@@ -679,6 +682,8 @@ class LaggedPoseFilter:
         if newest_reset is not None and t < newest_reset - _TIME_EPS:
             self.discarded_before_reset += 1
             return
+        if self.t is not None and t + self.delay_s <= self.t + _TIME_EPS:   # its period went out without it
+            self.late += 1
         self._count += 1
         bisect.insort(self._pending, _Pending(float(t), self._count, apply))
 
