@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 import _common as common
-from omniguide_core.metrics import tracking_metrics
+from omniguide_core.metrics import after_transient, pose_error, tracking_metrics
 from omniguide_core.params import RobotParams
 from omniguide_core.runner import simulate
 from omniguide_core.scenario import load_scenario
@@ -118,9 +118,9 @@ def model_job(job: tuple) -> tuple:
     record = simulate(scenario, NOMINAL, physics_hz=physics_hz, radio_site=site)
     errors = _errors(record, scenario.transient_s)
     if feedback == "fused":
-        after = record.t >= scenario.transient_s
-        errors["fused_rms_cm"] = round(100.0 * float(np.sqrt(np.mean(np.sum(
-            np.square(record.feedback_pose[after, :2] - record.truth_pose[after, :2]), axis=1)))), 4)
+        after = after_transient(record, scenario.transient_s)
+        error = pose_error(record.feedback_pose[after], record.truth_pose[after])
+        errors["fused_rms_cm"] = round(100.0 * float(np.sqrt(np.mean(np.sum(np.square(error[:, :2]), axis=1)))), 4)
     return key, seed, errors
 
 

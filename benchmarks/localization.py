@@ -38,6 +38,7 @@ import _common as common
 from omniguide_core.dead_reckoning import DeadReckoner
 from omniguide_core.fusion import PoseFilter, PoseFilterConfig
 from omniguide_core.kinematics import wheel_speeds_from_world_velocity
+from omniguide_core.localization import INITIALIZATION_STD
 from omniguide_core.params import RobotParams, load_ros_params
 from omniguide_core.runner import simulate
 from omniguide_core.scenario import THESIS_READERS, load_scenario
@@ -183,7 +184,7 @@ def moving_trial(job: tuple) -> dict:
     velocity = np.gradient(np.column_stack([truth[:, :2], np.unwrap(truth[:, 2])]), dt, axis=0)
     scale = rng.normal(1.0, WHEEL_SCALE_SIGMA, 4)
     start = truth[0]
-    start_cov = np.diag([0.05**2, 0.05**2, math.radians(2.0)**2])
+    start_cov = np.diag(np.square(INITIALIZATION_STD))
     odometry = DeadReckoner(PARAMS, initial_pose=start)
     thesis = ThesisKalman(start, start_cov)
     loose = PoseFilter(PARAMS, start, start_cov, FILTER_CONFIG)

@@ -34,8 +34,8 @@ import numpy as np
 from .dead_reckoning import DeadReckoner
 from .fusion import PoseFilter, PoseFilterConfig
 from .kinematics import wheel_speeds_from_world_velocity
-from .localization import (CALIBRATION_ROW, SITE_ROW, Outage, ReadingSchedule, calibrations_for, reader_rows,
-                           rssi_sigmas, silent, site_parameters_for)
+from .localization import (CALIBRATION_ROW, INITIALIZATION_STD, SITE_ROW, Outage, ReadingSchedule, calibrations_for,
+                           reader_rows, rssi_sigmas, silent, site_parameters_for)
 from .params import RobotParams, load_ros_params
 from .pybullet_plant import PyBulletPlant
 from .sopc import EncoderFreezeDetector, QepUnwrapper, WheelVelocityEstimator, shaft_angle_to_counts
@@ -311,7 +311,7 @@ class FusedEstimator:
 
 def fused_run(route: Route, site: RadioSite, params: RobotParams, faults: FaultSchedule = FaultSchedule(),
               seed: int = 0, wheel_scale_sigma: float = 0.015, wheel_noise: float = 0.1,
-              start_std=(0.05, 0.05, math.radians(2.0)), config: Optional[PoseFilterConfig] = None,
+              start_std=INITIALIZATION_STD, config: Optional[PoseFilterConfig] = None,
               slip_detection: bool = True) -> FusedRun:
     """A :class:`FusedEstimator` on ``route`` with ``faults``, started at the true pose with
     ``start_std`` (the initialization's result); wheel speeds scaled by N(1, wheel_scale_sigma) per

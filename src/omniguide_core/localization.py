@@ -46,6 +46,9 @@ SITE_ROW = 5
 
 # Schedules compare sim-time stamps that are sums of 10 ms periods: allow for rounding.
 _TIME_EPS = 1e-6
+# [m, m, rad]: the std a ZigBee pose initialization (2.3.3.5) leaves, where a run on the core starts
+# its filter without running one (runner's fused loop, fault_injection, the localization benchmark)
+INITIALIZATION_STD = (0.05, 0.05, math.radians(2.0))
 
 
 # --------------------------------------------------------------------------------------------

@@ -19,7 +19,6 @@ This is the reference the ROS graph is checked against.
 """
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 from typing import Sequence
@@ -31,6 +30,7 @@ from .control import PlatformState, Reference
 from .dead_reckoning import DeadReckoner
 from .dynamics import OmniDynamics
 from .kinematics import wheel_speeds_from_world_velocity, world_velocity_from_wheel_speeds
+from .localization import INITIALIZATION_STD
 from .metrics import RunRecord, build_metrics, write_metrics_json
 from .params import RobotParams
 from .plots import write_all_plots
@@ -44,9 +44,6 @@ def scenario_info(scenario: Scenario, nominal: RobotParams) -> dict:
     return {"name": scenario.name, "seed": scenario.seed, "controller": scenario.controller.type,
             "feedback": scenario.controller.feedback, "rate_hz": scenario.controller_gains().rate_hz,
             "transient_s": scenario.transient_s, "beta_true": scenario.robot_params_true(nominal).beta}
-
-
-INITIALIZATION_STD = (0.05, 0.05, math.radians(2.0))   # [m, m, rad]: a ZigBee initialization's result
 
 
 def model_feedback(feedback: str, radio_site=None) -> str:
