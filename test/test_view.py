@@ -135,6 +135,9 @@ def test_foxglove_client_decodes_a_lockstep_run_as_the_bag_has_it(node_client, t
     view_log = (out / "logs" / "view.log").read_text()
     assert "[omniguide view] serving" in view_log
 
+    # foxglove-sdk's advertise-then-record race (client.js, resubscribeIfRaced): seen once in a CI run
+    resubscribed = [e for e in events if e["event"] == "resubscribe"]
+    print(f"resubscriptions after 'Unknown channel ID' for an advertised channel: {len(resubscribed)} {resubscribed}")
     advertised = {e["topic"]: e for e in events if e["event"] == "advertise"}
     for topic, msgtype in (("/odometry/filtered", "nav_msgs/msg/Odometry"),
                            ("/sim/ground_truth", "nav_msgs/msg/Odometry"),

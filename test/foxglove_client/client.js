@@ -52,6 +52,8 @@ function emit(obj) {
 // "foxglove.sdk.v1", identical to ws-protocol's "foxglove.websocket.v1" but for the name; since
 // ws-protocol 0.7.5 FoxgloveClient leaves the subprotocol to the WebSocket it is given.
 const SUBPROTOCOL = "foxglove.sdk.v1";
+const MAX_RESUBSCRIBES = 5;
+const RESUBSCRIBE_DELAY_MS = 100;
 
 function sleepSync(ms) {
   Atomics.wait(new Int32Array(new SharedArrayBuffer(4)), 0, 0, ms);
@@ -96,6 +98,7 @@ function decoderOf(ch) {
 function subscribeAndDecode(opts) {
   const { ws, client } = connect(opts.url);
   const readers = new Map();   // subscription id -> {topic, schemaName, reader}
+  const wanted = new Map();    // advertised channel id -> {ch, reader, subscriptionId, retries}
   const counts = {};
   let total = 0;
   let finished = false;
@@ -109,7 +112,10 @@ function subscribeAndDecode(opts) {
   };
   client.on("serverInfo", (info) => emit({ event: "serverInfo", name: info.name, capabilities: info.capabilities,
                                             supportedEncodings: info.supportedEncodings }));
-  client.on("status", (s) => emit({ event: "status", level: s.level, message: s.message }));
+  client.on("status", (s) => {
+    emit({ event: "status", level: s.level, message: s.message });
+    resubscribeIfRaced(s.message);
+  });
   client.on("error", (e) => emit({ event: "error", message: String(e && e.message || e) }));
   client.on("close", (e) => { emit({ event: "close", code: e && e.code }); finish("closed"); });
   client.on("advertise", (channels) => {
@@ -118,8 +124,8 @@ function subscribeAndDecode(opts) {
              schemaName: ch.schemaName, schemaEncoding: ch.schemaEncoding });
       if (!opts.all && !opts.topics.includes(ch.topic)) continue;
       if (opts.all && ch.encoding !== "cdr") {
-        readers.set(client.subscribe(ch.id), { topic: ch.topic, schemaName: ch.schemaName, reader: null });
         counts[ch.topic] = 0;
+        subscribeTo(ch, null);
         continue;
       }
       let reader;
@@ -129,11 +135,30 @@ function subscribeAndDecode(opts) {
         emit({ event: "error", message: `${ch.topic}: ${e.message}` });
         continue;
       }
-      const id = client.subscribe(ch.id);
-      readers.set(id, { topic: ch.topic, schemaName: ch.schemaName, reader });
       counts[ch.topic] = 0;
+      subscribeTo(ch, reader);
     }
   });
+  client.on("unadvertise", (ids) => { for (const id of ids) wanted.delete(id); });
+  function subscribeTo(ch, reader) {
+    const id = client.subscribe(ch.id);
+    readers.set(id, { topic: ch.topic, schemaName: ch.schemaName, reader });
+    wanted.set(ch.id, { ch, reader, subscriptionId: id, retries: 0 });
+  }
+  // foxglove-sdk's server (0.30.3, and its main branch at the time of writing) sends a channel's
+  // advertisement before it records the channel as advertised to that client
+  // (connected_client.rs, advertise_channels): a client fast enough to subscribe in between gets
+  // "Unknown channel ID" for a channel it was just offered. Subscribing again once the advertisement
+  // has settled is what a client can do; each retry is reported.
+  function resubscribeIfRaced(message) {
+    const match = /^Unknown channel ID: (\d+)$/.exec(message || "");
+    const entry = match && wanted.get(Number(match[1]));
+    if (!entry || entry.retries >= MAX_RESUBSCRIBES) return;
+    entry.retries += 1;
+    readers.delete(entry.subscriptionId);
+    emit({ event: "resubscribe", topic: entry.ch.topic, channelId: entry.ch.id, attempt: entry.retries });
+    setTimeout(() => { if (wanted.has(entry.ch.id)) subscribeTo(entry.ch, entry.reader); }, RESUBSCRIBE_DELAY_MS);
+  }
   client.on("message", (event) => {
     const sub = readers.get(event.subscriptionId);
     if (!sub) return;
