@@ -8,7 +8,6 @@ from __future__ import annotations
 import numpy as np
 
 from omniguide_core.platform.imperfections import WheelDrive
-from omniguide_core.platform.motor import brake_torque, drive_torque
 from omniguide_core.platform.params import RobotParams
 
 
@@ -18,7 +17,7 @@ def implicit_wheel_step(omega: np.ndarray, contact_speed: np.ndarray, voltage: n
     """One backward-Euler step of the wheel spin (3.10) under slip traction; (omega_next, T).
 
     (3.10): I_w omega_dot = tau(u, omega) - r T with tau = k u - c omega - f(omega)
-    (``motor.drive_torque``), and T = b (r omega - v) limited to +-traction_limit (Coulomb, mu N),
+    (``motor.drive_torque``, per wheel ``WheelDrive.torque``), and T = b (r omega - v) limited to +-traction_limit (Coulomb, mu N),
     v being the chassis speed over the contact along the driving direction (held over the step).
 
     tau is linearised about omega (slope d tau/d omega = -c - f'(omega) <= 0), and T is taken
@@ -30,26 +29,10 @@ def implicit_wheel_step(omega: np.ndarray, contact_speed: np.ndarray, voltage: n
     ``brake`` [Nm] is the holding torque of the applied wheel brake (``motor.brake_torque``; 0
     when released), subtracted from tau and linearised with it.
     """
-    r = params.wheel_radius
-    b = slip_stiffness
-    # A difference quotient of drive_torque keeps (3.10) in one place; its step is far inside
-    # the tanh width of the smoothed Coulomb term.
-    h = 1e-3 * params.coulomb_smoothing
-    def wheel_torque(w: np.ndarray) -> np.ndarray:
-        return drive_torque(voltage, w, params) - brake_torque(w, brake, params.coulomb_smoothing)
-
-    tau = wheel_torque(omega)
-    tau_slope = (wheel_torque(omega + h) - tau) / h
-    inertia_rate = params.wheel_inertia / dt
-    # With the traction left out the step reads  damping * omega_next = free_term - r T.
-    damping = inertia_rate - tau_slope
-    free_term = inertia_rate * omega + tau - tau_slope * omega
-    omega_stuck = (free_term + b * r * contact_speed) / (damping + b * r * r)
-    traction = b * (r * omega_stuck - contact_speed)
-    slipping = np.abs(traction) > traction_limit
-    traction = np.minimum(np.maximum(traction, -traction_limit), traction_limit)
-    omega_next = np.where(slipping, (free_term - r * traction) / damping, omega_stuck)
-    return omega_next, traction
+    # One body for both: identical wheels are the per-wheel step with the nominal constants (the
+    # same operations in the same order, so the ideal plant is unchanged to the bit).
+    return implicit_wheel_step_per_wheel(omega, contact_speed, voltage, WheelDrive.of(params), dt,
+                                         slip_stiffness, traction_limit, resisting_torque=brake)
 
 
 def implicit_wheel_step_per_wheel(omega: np.ndarray, contact_speed: np.ndarray, voltage: np.ndarray,
@@ -57,6 +40,9 @@ def implicit_wheel_step_per_wheel(omega: np.ndarray, contact_speed: np.ndarray, 
                                   traction_limit: np.ndarray, resisting_torque: np.ndarray | float = 0.0
                                   ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`implicit_wheel_step` with each wheel's own r_i, k_i, c_i, f_i (``drive``).
+
+    (3.10) with drive.torque (k_i u - c_i omega - f_i tanh(omega / eps)) for tau; the
+    difference quotient's step h is far inside the tanh width of the smoothed Coulomb term.
 
     ``resisting_torque`` [Nm] (per wheel or one for all) is a dry-friction torque opposing the
     spin, tanh-smoothed like the brake: the applied brake plus the rolling resistance r_i C_rr N_i.

@@ -33,10 +33,11 @@ from omniguide_core.platform.imperfections import (
     wheel_geometry,
 )
 from omniguide_core.platform.kinematics import wheel_matrix_body
+from omniguide_core.platform.motor import brake_torque, drive_torque
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.pybullet_plant import PyBulletPlant
 from omniguide_core.platform.realism import PLANT_PROFILES, THESIS_HALL, PlantRealism
-from omniguide_core.platform.wheel_traction import implicit_wheel_step, implicit_wheel_step_per_wheel
+from omniguide_core.platform.wheel_traction import implicit_wheel_step
 
 NOMINAL = RobotParams()
 L, R, K, C = NOMINAL.base_radius, NOMINAL.wheel_radius, NOMINAL.motor_gain, NOMINAL.viscous_friction
@@ -90,15 +91,20 @@ def test_ideal_imperfections_step_the_plant_exactly_as_the_ideal_path():
     np.testing.assert_array_equal(results[0], results[1])
 
 
-def test_per_wheel_step_with_the_nominal_constants_is_the_thesis_step_to_the_bit():
-    omega, ground = np.array([1.0, -2.0, 0.5, 3.0]), np.array([0.05, -0.1, 0.0, 0.2])
-    voltage = np.array([24.0, -12.0, 3.0, 0.0])
+def test_the_nominal_wheel_drive_is_the_thesis_motor_model_to_the_bit():
+    # implicit_wheel_step (identical wheels) is the per-wheel step on WheelDrive.of(params): the
+    # ideal plant stays what it was only if these torques are motor.py's (3.10) exactly
+    omega = np.array([1.0, -2.0, 0.5, 3.0, 1e-4, -3e-4, 0.0])
+    voltage = np.array([24.0, -12.0, 3.0, 0.0, 0.1, -0.2, 5.0])
     params = NOMINAL.with_overrides(coulomb_friction=0.02)
-    for limit in (np.full(4, 1e6), np.full(4, 2.0)):
-        expected = implicit_wheel_step(omega, ground, voltage, params, 1e-3, 1e4, limit, 0.5)
-        got = implicit_wheel_step_per_wheel(omega, ground, voltage, WheelDrive.of(params), 1e-3, 1e4, limit, 0.5)
-        for a, b in zip(expected, got):
-            np.testing.assert_array_equal(a, b)
+    drive = WheelDrive.of(params)
+    for i in range(0, len(omega) - 3):
+        w, u = omega[i:i + 4], voltage[i:i + 4]
+        np.testing.assert_array_equal(drive.torque(u, w), drive_torque(u, w, params))
+        np.testing.assert_array_equal(0.5 * np.tanh(w / drive.smoothing), brake_torque(w, 0.5, params.coulomb_smoothing))
+    limit = np.full(4, 2.0)
+    step = implicit_wheel_step(omega[:4], np.array([0.05, -0.1, 0.0, 0.2]), voltage[:4], params, 1e-3, 1e4, limit, 0.5)
+    assert np.all(np.abs(step[1]) <= limit)
 
 
 def test_ideal_profile_draws_the_ideal_platform_and_the_geometry_is_the_thesis_q():
