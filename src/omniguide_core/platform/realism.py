@@ -10,8 +10,9 @@ Profiles (:data:`PLANT_PROFILES`):
 
 * ``ideal`` (the default everywhere): every spread 0, no resistances, loads M g / 4, no dead zone:
   the thesis model, today's behaviour to the bit.
-* ``thesis_hall``: PROVISIONAL, UNCALIBRATED. Mid-range values from the ranges below, not yet
-  fitted to Table 3.2 (issue 14, point 4). Use it to see what each effect does, not for figures.
+* ``thesis_hall``: radius_bias and a common scale of the geometric spreads fitted to Table 3.2
+  (issue 14, point 4; ``./omniguide bench realism``), the other keys mid-range values of the
+  ranges below (not measured on the thesis's robot).
 
 The keys, their ideal value, a physically plausible range and where the range comes from:
 
@@ -130,11 +131,17 @@ class PlantRealism:
             friction_patches=self.friction_patches)
 
 
+# Calibrated on Table 3.2 (issue 14, point 4; benchmarks/realism.py): radius_bias and one scale
+# (0.47) on the geometric spreads' mid-range values (radius 0.003, mount angle 0.004, mount radius
+# 0.001, axle yaw 0.005) are the two free parameters; the rest are the table's mid-range values.
+THESIS_HALL_GEOMETRY_SCALE = 0.47
 THESIS_HALL = PlantRealism(
-    radius_spread=0.003, radius_bias=-0.003, gain_spread=0.03, friction_spread=0.10, motor_coulomb_nm=0.02,
-    mount_angle_spread=0.004, mount_radius_spread=0.001, axle_yaw_spread=0.005, rolling_resistance=0.005,
-    roller_friction=0.005, com_height_m=0.4, dead_zone_v=0.2)
-"""PROVISIONAL, UNCALIBRATED: mid-range values of the module docstring's table, not fitted to Table 3.2."""
+    radius_spread=0.003 * THESIS_HALL_GEOMETRY_SCALE, radius_bias=-0.007, gain_spread=0.03, friction_spread=0.10,
+    motor_coulomb_nm=0.02, mount_angle_spread=0.004 * THESIS_HALL_GEOMETRY_SCALE,
+    mount_radius_spread=0.001 * THESIS_HALL_GEOMETRY_SCALE, axle_yaw_spread=0.005 * THESIS_HALL_GEOMETRY_SCALE,
+    rolling_resistance=0.005, roller_friction=0.005, com_height_m=0.4, dead_zone_v=0.2)
+"""The thesis's hall: two parameters fitted to Table 3.2 (dead reckoning on the line, seeds 1-10),
+the others mid-range values of the module docstring's table; see docs/RESULTS.md, realism."""
 
 PLANT_PROFILES: Mapping[str, PlantRealism] = MappingProxyType({"ideal": PlantRealism(), "thesis_hall": THESIS_HALL})
 DEFAULT_PLANT_PROFILE = "ideal"
