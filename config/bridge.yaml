@@ -18,6 +18,11 @@ bridge:
     position_variance_per_metre: 1.0e-4    # odometry covariance growth: x and y [m^2 per m travelled]
     heading_variance_per_metre: 1.0e-4     # [rad^2 per m travelled]
     heading_variance_per_radian: 1.0e-3    # [rad^2 per rad turned]
+    # The encoder chain's imperfections (omniguide_core.sopc.encoder_errors); these are ideal, the
+    # scenario's plant.profile (thesis_hall) replaces them per run.
+    encoder_noise_counts: 0.0   # edge jitter of a reading [counts, std]
+    encoder_max_rate_hz: 0.0    # counts/s beyond which counts are lost; 0 = none lost
+    seed: 0                     # the jitter's draws (the run's seed)
     tcp_enabled: true
     tcp_host: 127.0.0.1         # the register socket binds to loopback unless configured otherwise
     tcp_port: 0                 # 0 = an ephemeral port (logged and shown on /diagnostics)

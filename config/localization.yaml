@@ -38,6 +38,11 @@ zigbee_emulator:
     reader_rates_hz: [0.0]       # [0.0] = every reader at the scenario's zigbee.rate_hz
     stagger: true                # the readers are not synchronized
     outages: [0.0]               # [reader (-1 = all), t_start, t_end, ...] in sim time; [0.0] = none
+    # The radio floor (omniguide_core.localization.radio_environment); these are ideal, the
+    # scenario's zigbee.profile (thesis_hall) replaces them per run with its draws.
+    shadowing_correlation_m: 0.0 # > 0: the shadowing is a fixed field over the floor per reader, this correlation distance [m]
+    fast_fading_db: 0.0          # per reading, on top of the field [dB, std]
+    reader_bias_db: [0.0]        # each reader's offset against the calibration [dB], one per reader or one for all
 
 localizer:
   ros__parameters:

@@ -23,3 +23,19 @@ simulator:
     # slows the run instead of losing bag messages. 0 = run without a recorder (the orchestrator
     # sets 0.5 when it records).
     recorder_max_lag_s: 0.0
+    # The platform's imperfections (omniguide_core.platform.imperfections): the numbers of four
+    # particular wheels, motors and mountings, per wheel in the order of (3.9). These are the
+    # ideal platform; the scenario's plant.profile (thesis_hall) replaces them per run with one
+    # drawn robot, and a real robot's measured values would go here the same way.
+    wheel_radius_error: [0.0, 0.0, 0.0, 0.0]        # effective radius r_i = r (1 + e_i)
+    motor_gain_error: [0.0, 0.0, 0.0, 0.0]          # k_i = k (1 + e_i)
+    motor_viscous_error: [0.0, 0.0, 0.0, 0.0]       # c_i = c (1 + e_i)
+    motor_coulomb_nm: [0.0, 0.0, 0.0, 0.0]          # added to f_c [Nm]
+    wheel_mount_angle_error: [0.0, 0.0, 0.0, 0.0]   # the wheel moved about the centre [rad]
+    wheel_mount_radius_error: [0.0, 0.0, 0.0, 0.0]  # the wheel moved radially [m]
+    wheel_axle_yaw_error: [0.0, 0.0, 0.0, 0.0]      # its driving direction turned [rad]
+    rolling_resistance: 0.0     # C_rr (x N_i)
+    roller_friction: 0.0        # C_lat (x N_i), along the roller axis
+    com_height_m: 0.0           # load transfer from the centre of mass's height [m]; 0 = loads M g / 4
+    driver_dead_zone_v: 0.0     # the motor driver's dead zone [V]
+    friction_patches: [0.0]     # [x_min, y_min, x_max, y_max, mu, ...] per patch, world frame [m]; [0.0] = none

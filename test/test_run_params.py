@@ -46,3 +46,20 @@ def test_the_ekf_takes_a_wheel_cmd_older_than_the_bridges_watchdog_for_0_v(tmp_p
     lockstep = run_params.build_run_params(scenario, tmp_path / "scenario.yaml", "lockstep")
     run_params.relax_watchdog_for_lockstep(lockstep)
     assert lockstep["ekf"]["wheel_cmd_timeout_s"] == lockstep["bridge"]["watchdog_timeout_ms"] / 1000.0 > 0.1
+
+
+@pytest.mark.parametrize("overrides", [[], ["plant.profile=thesis_hall", "zigbee.profile=thesis_hall"]],
+                         ids=["ideal", "thesis_hall"])
+def test_the_graph_gets_the_scenarios_realism_as_the_drawn_values(overrides, tmp_path):
+    """Issue 14: no refusal any more; the simulator, bridge and emulator get the robot, encoders
+    and radio floor the core's plant loop draws (build_run_params checks them against the schemas)."""
+    from omniguide_core.platform.imperfections import imperfection_parameters
+    from omniguide_core.scenario.realism import bridge_parameters, simulator_parameters, zigbee_emulator_parameters
+    scenario = load_scenario("experiment_line", ["controller.feedback=fused", *overrides])
+    params = run_params.build_run_params(scenario, tmp_path / "scenario.yaml", "lockstep")
+    for node, expected in (("simulator", simulator_parameters(scenario)), ("bridge", bridge_parameters(scenario)),
+                           ("zigbee_emulator", zigbee_emulator_parameters(scenario))):
+        assert {key: params[node][key] for key in expected} == expected, node
+    ideal = params["simulator"]["wheel_radius_error"] == imperfection_parameters(None)["wheel_radius_error"]
+    assert ideal is (not overrides)
+    assert (params["zigbee_emulator"]["reader_bias_db"] == [0.0]) is (not overrides)

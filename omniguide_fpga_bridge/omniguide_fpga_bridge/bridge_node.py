@@ -1,7 +1,7 @@
 """omniguide_fpga_bridge bridge: the SoPC of Chapter 4 between the simulator and the controller.
 
 Encoder side, once per control period (one /sim/wheel_states message): shaft angle -> encoder
-counts -> 18-bit QEP registers -> unwrapped counts -> wheel angle and speed -> dead reckoning
+counts (through the encoders' imperfections, ``encoder_*``: jitter, counts lost at speed) -> 18-bit QEP registers -> unwrapped counts -> wheel angle and speed -> dead reckoning
 (2.14) -> /wheel_states (decoded) and /odom. A channel that stops counting while its motor is driven
 and the other three wheels turn latches FAULT_ENCODER_FROZEN (the core's EncoderFreezeDetector); its
 speed then comes from the other three (four omni wheels have one redundant), so /odom stays usable.
@@ -35,7 +35,9 @@ from omniguide_core.node_params import BRIDGE
 from omniguide_core.platform.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.wheel_slip import WheelSlipDetector
+from omniguide_core.scenario.realism import seeded_encoder_rng
 from omniguide_core.sopc.dac import DacCodec
+from omniguide_core.sopc.encoder_errors import ImperfectEncoders, encoders_from_parameters
 from omniguide_core.sopc.encoder_monitor import EncoderFreezeDetector, WheelVelocityEstimator
 from omniguide_core.sopc.qep import QepUnwrapper, counts_to_wheel_angle, shaft_angle_to_counts
 from omniguide_core.sopc.registers import ControlBit, Fault, RegisterMap
@@ -77,6 +79,9 @@ class BridgeNode(Node):
                              int(ControlBit.ENABLE | ControlBit.FILTER_ENABLE | ControlBit.WATCHDOG_ENABLE))
         self.dac = DacCodec(bits=self.params.dac_bits, span_v=(-self.params.voltage_limit, self.params.voltage_limit))
         self.encoder_watch = EncoderFreezeDetector(p["control_rate_hz"])
+        self.encoder_errors = encoders_from_parameters(p)
+        # one jitter stream for the whole run: a restart of the encoder side does not replay it
+        self.encoder_rng = seeded_encoder_rng(p["seed"]) if self.encoder_errors.noise_counts > 0 else None
         self.reset_encoder_side()
         self.last_wheel_wall: float | None = None
         self.sim_silent = False
@@ -111,6 +116,8 @@ class BridgeNode(Node):
         """Power-on state of the encoder chain: a restarted simulator or bag starts time over."""
         p = self.p
         self.unwrapper = [QepUnwrapper(bits=self.params.qep_bits) for _ in range(4)]
+        # The encoders themselves, before the QEP counters: jitter and counts lost at speed.
+        self.encoders = ImperfectEncoders(self.encoder_errors, self.encoder_rng)
         self.velocity = WheelVelocityEstimator(self.params, rate_hz=p["control_rate_hz"], window=p["velocity_window"])
         self.odometry = DeadReckoner(self.params, method=p["dead_reckoning"], initial_pose=p["initial_pose"],
                                      position_variance_per_metre=p["position_variance_per_metre"],
@@ -154,7 +161,8 @@ class BridgeNode(Node):
             self.get_logger().warn(f"time jumped back from {self.last_wheel_stamp:.3f} s to {stamp:.3f} s "
                                    f"(a restarted simulator or bag): encoders and odometry start over")
             self.reset_encoder_side()
-        counts = np.asarray(shaft_angle_to_counts(angles, self.params), dtype=np.int64)
+        dt = self.period if self.last_wheel_stamp is None else stamp - self.last_wheel_stamp
+        counts = self.encoders.read(np.asarray(shaft_angle_to_counts(angles, self.params), dtype=np.int64), dt)
         with self.lock:
             for i, count in enumerate(counts):
                 self.registers.set_qep(i, int(count))
@@ -162,7 +170,6 @@ class BridgeNode(Node):
         unwrapped = np.array([u.update(r) for u, r in zip(self.unwrapper, raw)], dtype=np.int64)
         omega = self.watch_encoders(unwrapped, self.velocity.update(unwrapped))
         self.watch_slip(omega)
-        dt = self.period if self.last_wheel_stamp is None else stamp - self.last_wheel_stamp
         pose = self.odometry.update(omega, dt)
         self.last_wheel_stamp = stamp
         self.last_wheel_msg_stamp = msg.header.stamp

@@ -3,7 +3,9 @@
 This node is the radio channel, so it may look at /sim/ground_truth: each reader reports the RSSI
 of the tag through the log-distance law with its TRUE (A_i, n_i) (parameters of this node only; the
 localizer and the EKF know only what ``./omniguide calibrate`` fitted), log-normal shadowing,
-integer dBm, the -94 dBm sensitivity of Table 2.2, dropouts and multipath outliers
+integer dBm, the -94 dBm sensitivity of Table 2.2, dropouts and multipath outliers, and the floor's
+radio environment when its parameters ask for one (a fixed shadowing field per reader, fast fading,
+per-reader bias: ``radio_environment.radio_channel_of``)
 (:class:`omniguide_core.localization.radio.RssiEmulator`). Readings are emitted on the ground-truth stamps (sim
 time) whenever a reader's period has elapsed (:class:`omniguide_core.localization.reading_schedule.ReadingSchedule`),
 from a seeded generator, so a lockstep run repeats exactly; a resent period is not sampled twice.
@@ -25,6 +27,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud
 
 from omniguide_core.localization.radio import RssiEmulator
+from omniguide_core.localization.radio_environment import radio_channel_of
 from omniguide_core.localization.reader_table import SITE_ROW, reader_rows, site_parameters_for
 from omniguide_core.localization.reading_schedule import ReadingSchedule, outages_from_flat
 from omniguide_core.localization.validation import LocalizationError
@@ -57,10 +60,13 @@ class ZigbeeEmulatorNode(Node):
             if len(rates) != m:
                 raise LocalizationError(f"'reader_rates_hz' has {len(rates)} rates for {m} readers")
             self.schedule = ReadingSchedule(rates, p["stagger"], outages_from_flat(p["outages"]))
-            self.emulator = RssiEmulator(self.readers, A, n, shadowing_db=p["shadowing_db"],
+            per_reading_db, environment = radio_channel_of(p["shadowing_db"], m, p["seed"],
+                                                           p["shadowing_correlation_m"], p["fast_fading_db"],
+                                                           p["reader_bias_db"])
+            self.emulator = RssiEmulator(self.readers, A, n, shadowing_db=per_reading_db,
                                          sensitivity_dbm=p["sensitivity_dbm"], dropout_prob=p["dropout_prob"],
                                          outlier_prob=p["outlier_prob"], outlier_db=p["outlier_db"],
-                                         rng=np.random.default_rng(p["seed"]))
+                                         rng=np.random.default_rng(p["seed"]), environment=environment)
         except LocalizationError as exc:
             raise ConfigError(str(exc)) from exc
         self.last_stamp: float | None = None
@@ -71,7 +77,10 @@ class ZigbeeEmulatorNode(Node):
         self.get_logger().info(
             f"zigbee_emulator ready: {m} readers at {self.readers.round(2).tolist()}, true A {A.tolist()}, "
             f"n {n.tolist()}, shadowing {p['shadowing_db']:g} dB, {rates[0]:g} Hz, dropouts {p['dropout_prob']:g}, "
-            f"outliers {p['outlier_prob']:g} x {p['outlier_db']:g} dB, seed {p['seed']}")
+            f"outliers {p['outlier_prob']:g} x {p['outlier_db']:g} dB, seed {p['seed']}, "
+            + ("shadowing independent per reading" if environment is None else
+               f"radio floor: shadowing field d_c {p['shadowing_correlation_m']:g} m, fast fading "
+               f"{p['fast_fading_db']:g} dB, reader bias {np.round(environment.bias_db, 2).tolist()} dB"))
 
     def on_truth(self, msg: Odometry) -> None:
         try:

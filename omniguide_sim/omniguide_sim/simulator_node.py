@@ -31,6 +31,7 @@ from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from omniguide_core.node_params import SIMULATOR
+from omniguide_core.platform.imperfections import imperfections_from_parameters
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.pybullet_plant import PyBulletPlant
 from omniguide_ros.convert import (
@@ -71,7 +72,8 @@ class SimulatorNode(Node):
         # The body from the package's URDF, which /robot_description publishes (latched).
         self.robot_description, description = robot_description(params, self.get_logger())
         self.plant = PyBulletPlant(params, floor_mu=p["floor_mu"], physics_hz=p["physics_rate_hz"], gui=p["gui"],
-                                   brake_torque=p["brake_torque_nm"], description=description)
+                                   brake_torque=p["brake_torque_nm"], description=description,
+                                   imperfections=imperfections_from_parameters(p))
         self.plant.reset(np.asarray(p["initial_pose"], dtype=float))
         self.bursts = _parse_bursts(p["slip_bursts"])
         self.voltage = np.zeros(4)
@@ -110,7 +112,8 @@ class SimulatorNode(Node):
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"simulator ready: mode={p['mode']} physics {p['physics_rate_hz']:g} Hz, period {self.period * 1e3:g} ms, "
-            f"mu={p['floor_mu']:g}, start pose {p['initial_pose']}")
+            f"mu={p['floor_mu']:g}, start pose {p['initial_pose']}, "
+            + ("ideal platform" if self.plant.imperfections is None else f"imperfect platform {self.plant.imperfections}"))
 
     def on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.start_requested

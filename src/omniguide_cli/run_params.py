@@ -13,7 +13,7 @@ import yaml
 
 from omniguide_core.node_params import validate_node_parameters
 from omniguide_core.platform.params import ParameterError, RobotParams, load_ros_params
-from omniguide_core.scenario.realism import refuse_unapplied_realism
+from omniguide_core.scenario.realism import bridge_parameters, simulator_parameters, zigbee_emulator_parameters
 from omniguide_core.scenario.schema import Scenario
 
 from .paths import config_dir
@@ -30,8 +30,8 @@ def _robot_dict(params: RobotParams) -> dict[str, Any]:
 
 
 def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict[str, dict[str, Any]]:
-    """ros__parameters for every node of the graph, from config/ and the scenario."""
-    refuse_unapplied_realism(scenario, "the ROS graph")
+    """ros__parameters for every node of the graph, from config/ and the scenario (its realism
+    keys too: the drawn robot, encoders and radio floor, as ``simulate_on_plant`` draws them)."""
     cfg = config_dir()
     nominal = RobotParams.from_mapping(load_ros_params(cfg / "robot.yaml", "omniguide_robot"))
     true_plant = scenario.robot_params_true(nominal)
@@ -47,12 +47,14 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "duration_s": float(scenario.duration_s),
             "mode": mode,
             "autostart": False,
+            **simulator_parameters(scenario),
         },
         "bridge": {
             **load_ros_params(cfg / "bridge.yaml", "bridge"),
             **_robot_dict(nominal),
             "initial_pose": [float(v) for v in scenario.initial_pose],
             "control_rate_hz": float(rate),
+            **bridge_parameters(scenario),
         },
         "controller": {
             **load_ros_params(cfg / "controller.yaml", "controller"),
@@ -73,6 +75,8 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
     localization, extra_s = localization_run_params(
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
+    if localization["zigbee_emulator"].get("enabled"):
+        localization["zigbee_emulator"].update(zigbee_emulator_parameters(scenario))
     node_params.update(localization)
     node_params["ekf"]["control_rate_hz"] = float(rate)     # its wheel-slip detector's period
     follow_bridge_watchdog(node_params)

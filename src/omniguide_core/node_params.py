@@ -16,10 +16,17 @@ import difflib
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from omniguide_core.localization.ekf_config import PoseFilterConfig
 from omniguide_core.localization.radio import SENSITIVITY_DBM
+from omniguide_core.platform.imperfections import (
+    RELATIVE_ERROR_PARAMETERS,
+    WHEEL_COUNT,
+    check_relative_errors,
+    friction_patches_from_flat,
+    imperfection_parameters,
+)
 from omniguide_core.platform.params import (
     ROBOT_NON_NEGATIVE,
     ROBOT_POSITIVE,
@@ -29,6 +36,7 @@ from omniguide_core.platform.params import (
     RobotParams,
 )
 from omniguide_core.scenario.schema import THESIS_READERS
+from omniguide_core.sopc.encoder_errors import EncoderImperfections, encoder_parameters
 
 STANDARD_ROS_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
 STANDARD_ROS_PREFIXES = ("qos_overrides.",)
@@ -46,11 +54,15 @@ class Schema:
     non_negative: frozenset[str] = frozenset()
     choices: Mapping[str, tuple[str, ...]] = field(default_factory=lambda: _EMPTY)
     lengths: Mapping[str, int] = field(default_factory=lambda: _EMPTY)
+    # name -> the core's own check of a value (raises ValueError saying what is wrong): what a
+    # range cannot say, e.g. a flat list of patches
+    checks: Mapping[str, Callable[[Any], None]] = field(default_factory=lambda: _EMPTY)
 
     def __or__(self, other: "Schema") -> "Schema":
         return Schema({**self.defaults, **other.defaults}, {**self.files, **other.files},
                       self.positive | other.positive, self.non_negative | other.non_negative,
-                      {**self.choices, **other.choices}, {**self.lengths, **other.lengths})
+                      {**self.choices, **other.choices}, {**self.lengths, **other.lengths},
+                      {**self.checks, **other.checks})
 
     def validate(self, given: Mapping[str, Any], known: frozenset[str] = frozenset()) -> dict[str, Any]:
         """The values of every parameter, from ``given``; ParameterError naming the first bad key."""
@@ -60,13 +72,14 @@ class Schema:
 
 
 def schema(file: str, defaults: Mapping[str, Any], positive=(), non_negative=(), choices=None,
-           lengths=None) -> Schema:
+           lengths=None, checks=None) -> Schema:
     """The parameters one config/ ``file`` gives."""
-    unknown = (set(positive) | set(non_negative) | set(choices or ()) | set(lengths or ())) - set(defaults)
+    unknown = (set(positive) | set(non_negative) | set(choices or ()) | set(lengths or ())
+               | set(checks or ())) - set(defaults)
     assert not unknown, f"ranges for parameters without a default: {sorted(unknown)}"
     return Schema(MappingProxyType(dict(defaults)), MappingProxyType({name: file for name in defaults}),
                   frozenset(positive), frozenset(non_negative), MappingProxyType(dict(choices or {})),
-                  MappingProxyType(dict(lengths or {})))
+                  MappingProxyType(dict(lengths or {})), MappingProxyType(dict(checks or {})))
 
 
 # --------------------------------------------------------------------------------------------
@@ -103,6 +116,11 @@ def check_ranges(schema: Schema, values: Mapping[str, Any]) -> None:
     for name in schema.non_negative:
         if not all(v >= 0 for v in _numbers(values[name])):
             raise ParameterError(f"parameter '{name}' must be >= 0, got {values[name]}")
+    for name, check in schema.checks.items():
+        try:
+            check(values[name])
+        except ValueError as exc:
+            raise ParameterError(f"parameter '{name}': {exc}") from exc
 
 
 def _standard(name: str) -> bool:
@@ -170,6 +188,10 @@ ROBOT = schema("robot.yaml", dataclasses.asdict(RobotParams()),
                positive=ROBOT_POSITIVE + ROBOT_POSITIVE_INT, non_negative=ROBOT_NON_NEGATIVE)
 KNOWN_TO_EVERY_NODE = frozenset(ROBOT.defaults)
 
+_IDEAL_PLATFORM = imperfection_parameters(None)
+_PER_WHEEL_IMPERFECTIONS = tuple(name for name, value in _IDEAL_PLATFORM.items()
+                                 if isinstance(value, list) and name != "friction_patches")
+
 SIMULATOR = ROBOT | schema("simulator.yaml", {
     "initial_pose": [0.0, 0.0, 0.0],
     "floor_mu": 0.8,
@@ -187,10 +209,16 @@ SIMULATOR = ROBOT | schema("simulator.yaml", {
     "gui": False,
     "slip_bursts": [0.0],     # flat [t_start, t_end, mu, ...] triples; [0.0] = none
     "recorder_max_lag_s": 0.0,  # lockstep: hold a period while the recorder is further behind; 0 = no recorder
+    # The platform's imperfections (omniguide_core.platform.imperfections), ideal by default
+    **_IDEAL_PLATFORM,
 }, positive=("physics_rate_hz", "control_rate_hz", "real_time_factor", "lockstep_resend_s", "lockstep_timeout_s",
              "command_timeout_s"),
-   non_negative=("floor_mu", "brake_torque_nm", "duration_s", "start_delay_s", "recorder_max_lag_s"),
-   choices={"mode": ("lockstep", "realtime")}, lengths={"initial_pose": 3})
+   non_negative=("floor_mu", "brake_torque_nm", "duration_s", "start_delay_s", "recorder_max_lag_s",
+                 "motor_coulomb_nm", "rolling_resistance", "roller_friction", "com_height_m", "driver_dead_zone_v"),
+   choices={"mode": ("lockstep", "realtime")},
+   lengths={"initial_pose": 3, **{name: WHEEL_COUNT for name in _PER_WHEEL_IMPERFECTIONS}},
+   checks={"friction_patches": friction_patches_from_flat,
+           **{name: check_relative_errors for name in RELATIVE_ERROR_PARAMETERS}})
 
 BRIDGE = ROBOT | schema("bridge.yaml", {
     "control_rate_hz": 100.0,
@@ -212,10 +240,14 @@ BRIDGE = ROBOT | schema("bridge.yaml", {
     "slip_residual": 0.25,
     "slip_confirm_s": 0.03,
     "slip_residual_confirm_s": 0.3,
+    # omniguide_core.sopc.encoder_errors: edge jitter [counts, std] and the count rate beyond
+    # which counts are lost (0 = none lost); ideal by default. seed: the jitter's (the run's).
+    **encoder_parameters(EncoderImperfections()),
+    "seed": 0,
 }, positive=("control_rate_hz", "velocity_window", "watchdog_timeout_ms", "sim_timeout_s", "time_jump_back_s",
              "slip_window_s", "slip_accel_margin", "slip_residual", "slip_confirm_s", "slip_residual_confirm_s"),
    non_negative=("position_variance_per_metre", "heading_variance_per_metre", "heading_variance_per_radian",
-                 "tcp_port"),
+                 "tcp_port", "encoder_noise_counts", "encoder_max_rate_hz", "seed"),
    choices={"dead_reckoning": ("rk2", "rk4")}, lengths={"initial_pose": 3})
 
 _GAINS = ControllerGains()
@@ -276,7 +308,12 @@ ZIGBEE_EMULATOR = _ENABLED | schema("localization.yaml", {
     "stagger": True,                 # spread the readers' phases over one period
     "outages": [0.0],                # [reader (-1 = all), t_start, t_end, ...] in sim time; [0.0] = none
     "seed": 0,
-}, positive=("rate_hz", "default_true_n"), non_negative=("shadowing_db", "dropout_prob", "outlier_prob", "seed"))
+    # The radio floor (omniguide_core.localization.radio_environment.radio_channel_of), ideal by default:
+    "shadowing_correlation_m": 0.0,  # > 0: shadowing_db is a fixed field over the floor per reader (seeded)
+    "fast_fading_db": 0.0,           # per reading, on top
+    "reader_bias_db": [0.0],         # per reader (or one for all) [dB]
+}, positive=("rate_hz", "default_true_n"),
+   non_negative=("shadowing_db", "dropout_prob", "outlier_prob", "seed", "shadowing_correlation_m", "fast_fading_db"))
 
 LOCALIZER = _ENABLED | _LAYOUT | schema("localization.yaml", {
     "window_size": 5,               # readings per reader averaged into one fix (2.9)

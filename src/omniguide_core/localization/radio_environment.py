@@ -169,14 +169,33 @@ class RadioRealism:
         correlation distance the shadowing moves from the per-reading draw into the fields."""
         if self.is_ideal:
             return float(shadowing_db), None
-        correlated = self.shadowing_correlation_m > 0.0 and shadowing_db > 0.0
-        fields = [ShadowingField(shadowing_db, self.shadowing_correlation_m,
-                                 np.random.default_rng([seed, FIELD_STREAM, i]), self.features) if correlated else None
-                  for i in range(readers)]
         bias = self.reader_bias_db * np.random.default_rng([seed, FIELD_STREAM, BIAS_SUBSTREAM]).standard_normal(readers)
-        environment = RadioEnvironment(fields, bias, self.fast_fading_db,
-                                       np.random.default_rng([seed, FIELD_STREAM, FADING_SUBSTREAM]))
-        return (0.0 if correlated else float(shadowing_db)), environment
+        return radio_channel_of(shadowing_db, readers, seed, self.shadowing_correlation_m, self.fast_fading_db,
+                                bias, self.features)
+
+
+def radio_channel_of(shadowing_db: float, readers: int, seed: int, correlation_m: float = 0.0,
+                     fast_fading_db: float = 0.0, bias_db: Sequence[float] = (0.0,),
+                     features: int = DEFAULT_FEATURES) -> tuple[float, Optional[RadioEnvironment]]:
+    """(the emulator's own per-reading shadowing std, the environment) for concrete values: the
+    fields are drawn from the run's ``seed`` (streams of the module header), ``bias_db`` is one
+    offset per reader or one for all. The zigbee emulator node's parameters are these values;
+    :meth:`RadioRealism.channel` draws the biases and calls it. All ideal: (shadowing_db, None)."""
+    bias = np.broadcast_to(np.asarray(bias_db, dtype=float), (readers,)) if np.size(bias_db) == 1 \
+        else np.asarray(bias_db, dtype=float)
+    if bias.shape != (readers,):
+        raise LocalizationError(f"reader_bias_db must be one value per reader ({readers}) or one for all, "
+                                f"got {len(bias)}")
+    correlation_m = _non_negative("shadowing_correlation_m", correlation_m)
+    fast_fading_db = _non_negative("fast_fading_db", fast_fading_db)
+    if correlation_m == 0.0 and fast_fading_db == 0.0 and not np.any(bias):
+        return float(shadowing_db), None
+    correlated = correlation_m > 0.0 and shadowing_db > 0.0
+    fields = [ShadowingField(shadowing_db, correlation_m, np.random.default_rng([seed, FIELD_STREAM, i]), features)
+              if correlated else None for i in range(readers)]
+    environment = RadioEnvironment(fields, bias, fast_fading_db,
+                                   np.random.default_rng([seed, FIELD_STREAM, FADING_SUBSTREAM]))
+    return (0.0 if correlated else float(shadowing_db)), environment
 
 
 THESIS_HALL_RADIO = RadioRealism(shadowing_correlation_m=3.0, fast_fading_db=2.0, reader_bias_db=2.0)

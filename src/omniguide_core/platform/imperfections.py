@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -243,3 +243,69 @@ class LoadModel:
         """N_i [N] for the horizontal ground force on the chassis (body frame) [N]."""
         b = np.array([self._weight, -self._height * ground_force_xy[0], -self._height * ground_force_xy[1]])
         return np.maximum(self._pinv @ b, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# As node parameters: the simulator's (omniguide_core.node_params.SIMULATOR)
+# --------------------------------------------------------------------------------------------
+
+# ROS parameters are flat: a patch is 5 numbers, and a list cannot be empty, so [0.0] is "none".
+NO_FRICTION_PATCHES = (0.0,)
+PATCH_VALUES = 5
+# parameter name -> PlantImperfections field, per-wheel lists first
+_PER_WHEEL_PARAMETERS = {
+    "wheel_radius_error": "radius_error", "motor_gain_error": "gain_error", "motor_viscous_error": "viscous_error",
+    "motor_coulomb_nm": "coulomb_nm", "wheel_mount_angle_error": "mount_angle_error",
+    "wheel_mount_radius_error": "mount_radius_error", "wheel_axle_yaw_error": "axle_yaw_error",
+}
+_SCALAR_PARAMETERS = {"rolling_resistance": "rolling_resistance", "roller_friction": "roller_friction",
+                      "driver_dead_zone_v": "dead_zone_v"}
+RELATIVE_ERROR_PARAMETERS = ("wheel_radius_error", "motor_gain_error", "motor_viscous_error")
+
+
+def friction_patches_from_flat(flat: Sequence[float]) -> tuple[FrictionPatch, ...]:
+    """[x_min, y_min, x_max, y_max, mu, ...] -> patches; [0.0] (NO_FRICTION_PATCHES): none."""
+    values = [float(v) for v in flat]
+    if tuple(values) == NO_FRICTION_PATCHES:
+        return ()
+    if not values or len(values) % PATCH_VALUES:
+        raise ImperfectionError(f"'friction_patches' must be [x_min, y_min, x_max, y_max, mu] per patch, "
+                                f"flat (a multiple of 5 numbers), or [0.0] for none; got {len(values)} numbers")
+    return tuple(FrictionPatch(*values[i:i + PATCH_VALUES]) for i in range(0, len(values), PATCH_VALUES))
+
+
+def friction_patches_to_flat(patches: Sequence[FrictionPatch]) -> list[float]:
+    if not patches:
+        return list(NO_FRICTION_PATCHES)
+    return [float(getattr(p, name)) for p in patches for name in ("x_min", "y_min", "x_max", "y_max", "mu")]
+
+
+def imperfection_parameters(imperfections: Optional[PlantImperfections]) -> dict[str, object]:
+    """The simulator's parameters that realise ``imperfections`` (None: the ideal platform's).
+
+    ``com_height_m`` 0 stands for None: with the ground forces at the centre of mass there is no
+    load transfer, which is what None (loads M g / 4) means."""
+    imperfections = imperfections or PlantImperfections()
+    values: dict[str, object] = {name: [float(v) for v in getattr(imperfections, field_name)]
+                                 for name, field_name in _PER_WHEEL_PARAMETERS.items()}
+    values.update({name: float(getattr(imperfections, field_name)) for name, field_name in _SCALAR_PARAMETERS.items()})
+    values["com_height_m"] = float(imperfections.com_height or 0.0)
+    values["friction_patches"] = friction_patches_to_flat(imperfections.friction_patches)
+    return values
+
+
+def imperfections_from_parameters(values: Mapping[str, object]) -> Optional[PlantImperfections]:
+    """The platform the simulator's parameters describe; None when they are all ideal, so that the
+    plant steps its ideal path (to the bit)."""
+    imperfections = PlantImperfections(
+        **{field_name: tuple(values[name]) for name, field_name in _PER_WHEEL_PARAMETERS.items()},
+        **{field_name: float(values[name]) for name, field_name in _SCALAR_PARAMETERS.items()},
+        com_height=float(values["com_height_m"]) or None,
+        friction_patches=friction_patches_from_flat(values["friction_patches"]))
+    return None if imperfections == PlantImperfections() else imperfections
+
+
+def check_relative_errors(value: Sequence[float]) -> None:
+    """A relative error per wheel must leave the quantity positive (> -1)."""
+    if len(value) != WHEEL_COUNT or min(value) <= -1.0:
+        raise ImperfectionError(f"must be 4 relative errors > -1 (one per wheel), got {list(value)}")

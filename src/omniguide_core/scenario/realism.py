@@ -34,11 +34,15 @@ loads, dumps and runs exactly as before. The keys, their ideal values, ranges an
 The draws: the plant's per-wheel errors from stream [seed, PLANT_STREAM], the encoders' jitter
 from [seed, ENCODER_STREAM], the radio fields as in ``radio_environment`` ([seed, 4, ...]).
 
-Applied so far by the core: :func:`plant_imperfections` for
+Who applies them: :func:`plant_imperfections` for
 :class:`~omniguide_core.platform.pybullet_plant.PyBulletPlant`, :func:`encoder_imperfections`
 for :class:`~omniguide_core.sopc.encoder_errors.ImperfectEncoders`, :func:`radio_channel` for
-:class:`~omniguide_core.localization.radio.RssiEmulator`. The simulator, bridge and emulator
-nodes and the model runner (which integrates (3.22), not the PyBullet plant) do not read them yet.
+:class:`~omniguide_core.localization.radio.RssiEmulator`, all three in
+:func:`~omniguide_core.evaluation.plant_loop.simulate_on_plant`. The ROS graph gets the same draws
+as node parameters (the realised per-wheel values, not the profile's spreads, so that a real
+robot's measured values could be set the same way): :func:`simulator_parameters`,
+:func:`bridge_parameters`, :func:`zigbee_emulator_parameters`. Only the model runner, which
+integrates (3.22) and not the PyBullet plant, refuses them (:func:`refuse_unapplied_realism`).
 """
 from __future__ import annotations
 
@@ -50,9 +54,14 @@ import numpy as np
 
 from omniguide_core.control.trajectory import TrajectoryError, finite_number, non_negative_number
 from omniguide_core.localization.radio_environment import DEFAULT_RADIO_PROFILE, RADIO_PROFILES, RadioEnvironment
-from omniguide_core.platform.imperfections import FrictionPatch, ImperfectionError, PlantImperfections
+from omniguide_core.platform.imperfections import (
+    FrictionPatch,
+    ImperfectionError,
+    PlantImperfections,
+    imperfection_parameters,
+)
 from omniguide_core.platform.realism import DEFAULT_PLANT_PROFILE, PLANT_PROFILES, PlantRealism
-from omniguide_core.sopc.encoder_errors import ENCODER_PROFILES, EncoderImperfections
+from omniguide_core.sopc.encoder_errors import ENCODER_PROFILES, EncoderImperfections, encoder_parameters
 
 PLANT_STREAM = 5
 ENCODER_STREAM = 6
@@ -192,28 +201,56 @@ def encoder_imperfections(plant: PlantRealismKeys) -> EncoderImperfections:
 
 
 def encoder_rng(scenario) -> np.random.Generator:
-    return np.random.default_rng([scenario.seed, ENCODER_STREAM])
+    return seeded_encoder_rng(scenario.seed)
+
+
+def seeded_encoder_rng(seed: int) -> np.random.Generator:
+    """The encoders' jitter stream of a run's ``seed`` (the bridge's ``seed`` parameter)."""
+    return np.random.default_rng([int(seed), ENCODER_STREAM])
 
 
 def radio_channel(scenario) -> tuple[float, Optional[RadioEnvironment]]:
     """(the emulator's per-reading shadowing std, the radio environment) of the scenario's zigbee
     section; ideal: (zigbee.shadowing_db, None), today's emulator."""
     zigbee = scenario.zigbee
+    return _radio_realism(zigbee).channel(zigbee.shadowing_db, len(zigbee.readers), scenario.seed)
+
+
+def _radio_realism(zigbee):
     realism = RADIO_PROFILES[zigbee.profile or DEFAULT_RADIO_PROFILE]
-    realism = type(realism)(**{**{f.name: getattr(realism, f.name) for f in fields(realism)},
-                               **_given(zigbee, ("shadowing_correlation_m", "fast_fading_db", "reader_bias_db"))})
-    return realism.channel(zigbee.shadowing_db, len(zigbee.readers), scenario.seed)
+    return type(realism)(**{**{f.name: getattr(realism, f.name) for f in fields(realism)},
+                            **_given(zigbee, ("shadowing_correlation_m", "fast_fading_db", "reader_bias_db"))})
+
+
+def simulator_parameters(scenario) -> dict[str, Any]:
+    """The simulator node's imperfection parameters: the robot :func:`plant_imperfections` draws."""
+    return imperfection_parameters(plant_imperfections(scenario))
+
+
+def bridge_parameters(scenario) -> dict[str, Any]:
+    """The bridge node's encoder parameters and the seed of their jitter (:func:`encoder_rng`)."""
+    return {**encoder_parameters(encoder_imperfections(scenario.plant)), "seed": int(scenario.seed)}
+
+
+def zigbee_emulator_parameters(scenario) -> dict[str, Any]:
+    """The zigbee emulator node's radio-floor parameters: with its ``shadowing_db`` and ``seed``
+    (the scenario's) they rebuild :func:`radio_channel`'s environment (``radio_channel_of``)."""
+    realism = _radio_realism(scenario.zigbee)
+    _, environment = radio_channel(scenario)
+    bias = [0.0] if environment is None else [float(b) for b in environment.bias_db]
+    return {"shadowing_correlation_m": float(realism.shadowing_correlation_m),
+            "fast_fading_db": float(realism.fast_fading_db), "reader_bias_db": bias}
 
 
 def refuse_unapplied_realism(scenario, where: str) -> None:
     """ScenarioError if the scenario asks for a realistic plant or radio: ``where`` (the model
-    runner, the ROS graph) does not apply those keys yet, and running it ideal would be a lie."""
+    runner) does not apply those keys, and running it ideal would be a lie."""
     asked = []
     if not (plant_realism(scenario.plant).is_ideal and encoder_imperfections(scenario.plant).is_ideal):
         asked.append("plant")
     if radio_channel(scenario)[1] is not None:
         asked.append("zigbee")
     if asked:
-        _fail(f"{asked[0]}.profile", f"{where} does not apply the realism keys yet ({' and '.join(asked)} "
-                                     "not ideal); the core's PyBulletPlant, ImperfectEncoders and RssiEmulator "
-                                     "take them (omniguide_core.scenario.realism)")
+        _fail(f"{asked[0]}.profile", f"{where} does not apply the realism keys ({' and '.join(asked)} "
+                                     "not ideal); the ROS graph and the core's plant loop "
+                                     "(omniguide_core.evaluation.plant_loop) do")

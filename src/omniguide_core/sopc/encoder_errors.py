@@ -1,6 +1,7 @@
 """What a real encoder chain adds to :func:`~omniguide_core.sopc.qep.shaft_angle_to_counts`:
-edge jitter and counts lost at speed. ROS-free; the bridge's encoder side would call
-:meth:`ImperfectEncoders.read` on the counts of each period (not wired in yet).
+edge jitter and counts lost at speed. ROS-free; the bridge's encoder side calls
+:meth:`ImperfectEncoders.read` on the counts of each period (:func:`encoder_parameters` are its
+parameters).
 
 * ``noise_counts``: the std [counts] of the edge-position error of a reading (line-pitch error,
   disc eccentricity, edge jitter), drawn per reading and rounded to whole counts. It does not
@@ -81,6 +82,18 @@ class ImperfectEncoders:
         if self.imperfections.noise_counts > 0.0:
             counts = counts + np.rint(self.imperfections.noise_counts * self.rng.standard_normal(counts.shape)).astype(np.int64)
         return counts
+
+
+def encoder_parameters(imperfections: EncoderImperfections) -> dict[str, float]:
+    """The bridge's parameters for ``imperfections``; ``encoder_max_rate_hz`` 0 stands for no limit."""
+    return {"encoder_noise_counts": float(imperfections.noise_counts),
+            "encoder_max_rate_hz": float(imperfections.max_count_rate_hz or 0.0)}
+
+
+def encoders_from_parameters(values) -> EncoderImperfections:
+    """The encoder chain the bridge's parameters describe (the inverse of :func:`encoder_parameters`)."""
+    return EncoderImperfections(noise_counts=float(values["encoder_noise_counts"]),
+                                max_count_rate_hz=float(values["encoder_max_rate_hz"]) or None)
 
 
 THESIS_HALL_ENCODERS = EncoderImperfections(noise_counts=0.3, max_count_rate_hz=FILTER_LIMITED_RATE_HZ)
