@@ -247,3 +247,42 @@ def test_the_thesis_gains_at_the_graph_rate_are_still_refused_as_unstable():
     at_1khz = validate_node_parameters("controller", {**given_with("controller", "k", list(THESIS_GAINS_1KHZ["k"])),
                                                       "rate_hz": 1000})
     assert max(ControllerGains(k=tuple(at_1khz["k"]), rate_hz=at_1khz["rate_hz"]).k) / 1000.0 < 1.0
+
+
+# ------------------------------------------------------------------------------------------
+# The realism parameters (issue 14): what a range cannot say, the core's own checks say
+# ------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("node, key, value, says", [
+    ("simulator", "friction_patches", [0.0, 0.0, 1.0, 1.0], "a multiple of 5 numbers"),
+    ("simulator", "friction_patches", [1.0, 0.0, 0.0, 1.0, 0.5], "x_min < x_max"),
+    ("simulator", "friction_patches", [0.0, 0.0, 1.0, 1.0, 0.5, 0.0, 0.0, 1.0, 1.0, -0.2], "mu"),
+    ("simulator", "wheel_radius_error", [-1.0, 0.0, 0.0, 0.0], "relative errors > -1"),
+    ("simulator", "motor_gain_error", [0.0, 0.0, 0.0, -1.5], "relative errors > -1"),
+    ("simulator", "motor_viscous_error", [0.0, -1.0, 0.0, 0.0], "relative errors > -1"),
+    ("simulator", "wheel_mount_angle_error", [0.0, 0.0, 0.0], "must have 4 values"),
+    ("simulator", "motor_coulomb_nm", [0.0, -0.01, 0.0, 0.0], "must be >= 0"),
+    ("simulator", "com_height_m", -0.4, "must be >= 0"),
+    ("simulator", "driver_dead_zone_v", -0.2, "must be >= 0"),
+    ("bridge", "encoder_max_rate_hz", -1.0, "must be >= 0"),
+    ("bridge", "encoder_noise_counts", -0.3, "must be >= 0"),
+    ("zigbee_emulator", "shadowing_correlation_m", -3.0, "must be >= 0"),
+    ("zigbee_emulator", "fast_fading_db", -2.0, "must be >= 0"),
+])
+def test_a_bad_realism_value_is_refused_naming_the_key_and_the_problem(node, key, value, says):
+    message = refused(node, given_with(node, key, value))
+    assert message.startswith(f"parameter '{key}'") and says in message, message
+
+
+def test_realistic_values_pass_and_the_ideal_defaults_are_the_shipped_ones():
+    from omniguide_core.platform.imperfections import imperfection_parameters
+    from omniguide_core.sopc.encoder_errors import EncoderImperfections, encoder_parameters
+    simulator = validate_node_parameters("simulator", node_files("simulator"))
+    assert {k: simulator[k] for k in imperfection_parameters(None)} == imperfection_parameters(None)
+    bridge = validate_node_parameters("bridge", node_files("bridge"))
+    assert {k: bridge[k] for k in ("encoder_noise_counts", "encoder_max_rate_hz")} == \
+        encoder_parameters(EncoderImperfections())
+    validate_node_parameters("simulator", {**node_files("simulator"), "wheel_radius_error": [-0.003, 0.002, 0.0, 0.01],
+                                           "friction_patches": [0.0, 0.0, 1.0, 2.0, 0.3, 2.0, 2.0, 3.0, 3.0, 0.5],
+                                           "com_height_m": 0.4})
+    validate_node_parameters("zigbee_emulator", {**node_files("zigbee_emulator"), "reader_bias_db": [1.0, -2.0, 0.5]})
