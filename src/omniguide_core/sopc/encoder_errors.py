@@ -75,7 +75,9 @@ class ImperfectEncoders:
             if not (math.isfinite(dt) and dt > 0.0):
                 raise SopcError(f"'dt' must be finite and > 0, got {dt!r}")
             step = true_counts - self._previous
-            allowed = int(math.floor(limit * dt))
+            # + a millionth of a count: a dt taken from nanosecond stamps (the bridge's) is 1e-12 s
+            # short of the period, which must not cost a whole count when limit x period is whole
+            allowed = int(math.floor(limit * dt + 1e-6))
             self._lost += step - np.clip(step, -allowed, allowed)
         self._previous = true_counts
         counts = true_counts - self._lost
