@@ -26,7 +26,7 @@ def test_the_thesis_hall_floor_makes_dead_reckoning_drift():
     record = simulate_on_plant(scenario)
     metrics = tracking_metrics(record, scenario.transient_s)
     drift = np.hypot(*(record.odom_pose[-1, :2] - record.truth_pose[-1, :2]))
-    assert drift > 0.01                                   # seed 1: 18.5 cm over the full 49 s (1.9 % of 9.8 m)
+    assert drift > 0.01                                   # seed 1: 8.4 cm over the full 49 s (0.86 % of 9.8 m)
     assert metrics["mean_cm"] > 1.0
     assert metrics["vs_feedback_mean_cm"] < 0.5           # the controller still tracks what it believes
 
