@@ -181,16 +181,7 @@ def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path,
     nominal = RobotParams()
     true_params = scenario.robot_params_true(nominal)
     scenario_info = describe(scenario, nominal)
-    wall_s = run.get("wall_s")
-    # build_metrics wants a wall time; one the bag does not hold is reported as unknown, not invented.
-    run_info = {"wall_s": float(wall_s) if wall_s else 1.0, "mode": run.get("mode") or "unknown"}
-    metrics = build_metrics(record, scenario_info, run_info, localization_init=initialization)
-    warnings = []
-    if not wall_s:
-        metrics["run"]["wall_s"] = metrics["run"]["rtf"] = None
-        warnings.append("the run's wall time is not in the bag (omniguide_run.json): rtf unknown")
-    if not run.get("mode"):
-        warnings.append("the run's mode is not in the bag (omniguide_run.json)")
+    metrics, warnings = run_metrics(record, scenario_info, run, initialization)
     if recording is not None:
         warnings += honest_counts(metrics, recording)
     if warnings:
@@ -201,6 +192,27 @@ def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path,
                             beta_true=true_params.beta,
                             voltage_limit=scenario.controller.voltage_limit if scenario.controller.saturation else None)
     return metrics, [out / "metrics.json", *files]
+
+
+def run_metrics(record: RunRecord, scenario_info: dict, run: dict,
+                initialization: dict[str, float] | None = None) -> tuple[dict, list[str]]:
+    """build_metrics for a recorded run whose wall time or mode the bag may not hold
+    (omniguide_run.json missing a key, or an older bag): those come out as None (wall_s, rtf) and
+    "unknown" (mode), with a warning each, never as a made-up figure. Returns (metrics, warnings)."""
+    wall_s = run.get("wall_s")
+    known_wall = isinstance(wall_s, (int, float)) and not isinstance(wall_s, bool) and math.isfinite(wall_s) \
+        and wall_s > 0
+    mode = run.get("mode") or "unknown"
+    # build_metrics wants a wall time > 0: a stand-in, replaced by None below before anyone reads it.
+    run_info = {"wall_s": float(wall_s) if known_wall else 1.0, "mode": mode}
+    metrics = build_metrics(record, scenario_info, run_info, localization_init=initialization)
+    warnings = []
+    if not known_wall:
+        metrics["run"]["wall_s"] = metrics["run"]["rtf"] = None
+        warnings.append(f"the run's wall time is not in the bag (omniguide_run.json: {wall_s!r}): rtf unknown")
+    if mode == "unknown":
+        warnings.append("the run's mode is not in the bag (omniguide_run.json): unknown")
+    return metrics, warnings
 
 
 def honest_counts(metrics: dict, recording: dict[str, Any]) -> list[str]:
@@ -234,7 +246,9 @@ def honest_counts(metrics: dict, recording: dict[str, Any]) -> list[str]:
 
 
 def _fmt(value) -> str:
-    """Numbers for people: 4 significant digits."""
+    """Numbers for people: 4 significant digits; a figure nobody measured (None) is "unknown"."""
+    if value is None:
+        return "unknown"
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
