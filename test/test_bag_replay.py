@@ -14,8 +14,11 @@ the recorded CDR bytes to them.
   previous one; the fused estimate (/odometry/filtered) is compared with the recorded ground truth
   (rms bound) and with the live run's own estimate and initial pose.
 
-A fixture is a regression record of the nodes' behaviour: when a node changes on purpose, the
-comparison fails and says to regenerate the fixture.
+A fixture is a regression record of the nodes' behaviour: a failed comparison means first that a
+node (or its config) no longer does what it did, most likely a regression to find and fix. Only
+a deliberate behaviour change justifies a new fixture, and regenerating one is a reviewed change:
+test/fixtures/regenerate.py prints the live run's metrics against the old fixture's, and the
+commit says why each changed figure changed (test/README.md, Fixtures).
 
 Every wait is bounded; numbers are printed with the prefix "[replay]" (pytest -s).
 """
@@ -292,7 +295,12 @@ FUSED_RMS_BOUND_M = 0.16
 # and 3.4-3.5 mm on the estimate.
 INITIAL_POSE_TOLERANCE_M = 0.01
 ESTIMATE_TOLERANCE_M = 0.02
-REGENERATE_HINT = "if the node changed on purpose, regenerate the fixture: test/fixtures/regenerate.py"
+REGENERATE_HINT = (
+    "the replayed node no longer reproduces its recorded run: most likely a regression. Check what changed "
+    "since the fixture was recorded (git log -1 -- test/fixtures; git diff <that commit> -- omniguide_control "
+    "omniguide_localization src/omniguide_core config) and whether a live run still gives the fixture's "
+    "metrics.json. Only a deliberate behaviour change justifies regenerating it: test/fixtures/regenerate.py "
+    "NAME prints the metric diff against the old fixture, which the commit must explain (test/README.md)")
 # Fixes are asked for this long (sim time) after their stamp before the replay goes on without them.
 FIX_LAG_S = 2.0
 HALF_PERIOD_NS = 5_000_000     # half the 10 ms control period: stamps are sums of float periods
