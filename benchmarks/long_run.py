@@ -6,9 +6,9 @@ run is 7200 s of simulated time, over an hour of wall time on a 2-core machine.
 * The tour: museum_tour's five exhibits, lap after lap (its ``stops`` repeated; each lap ends
   where it began, 106.6 s), for ``--duration`` simulated seconds (default 7200, --quick 300),
   on the graph in lockstep with no bag.
-* Feedback ``fused`` (``--feedback``): museum_tour's own feedback is odom, which starts no
-  localization nodes, so neither the EKF's covariance nor the memory of the ZigBee emulator,
-  localizer and EKF would be measured. The fused run first initializes (2.3.3.5); the
+* Feedback ``fused`` (``--feedback``, set explicitly: museum_tour's own is fused too, since
+  b1820c7): odom or truth start no localization nodes, so neither the EKF's covariance nor the
+  memory of the ZigBee emulator, localizer and EKF would be measured. The fused run first initializes (2.3.3.5); the
   orchestrator adds that time to the run, and the covariance figures start after it.
 * QEP: each wheel angle of /sim/wheel_states as encoder counts (omniguide_core.sopc), the
   distance the 18-bit counter travelled (sum of |delta counts|) / 2^18, and the times its value
@@ -425,7 +425,7 @@ def render(document: dict) -> str:
         f"**This run: {run_length(r)}** (`--duration {r['requested_duration_s']:g}`).",
         "",
         f"{r['scenario']} lap after lap ({r['laps']} laps of {r['lap_s']:g} s planned), feedback {r['feedback']} "
-        f"(the scenario's own is odom, which starts no EKF), lockstep, no bag; the ZigBee initialization "
+        f"(`--feedback`, default fused: odom or truth start no EKF), lockstep, no bag; the ZigBee initialization "
         f"before the tour adds {run['sim_duration_s'] - run['duration_s']:.1f} s. Wall {run.get('run_wall_s')} s, "
         f"real-time factor {r['real_time_factor']}" + (", **stopped at its wall limit**" if run.get("timed_out") else "")
         + f". The probe kept one period in {r['decimation']} ({r['window_s']:g} s windows); periods it lost: "
