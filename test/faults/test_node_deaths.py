@@ -30,6 +30,18 @@ pytestmark = [pytest.mark.ros]
 
 NODE_START_TIMEOUT_S = 90.0
 STOPPED_M_S = 0.01
+# Bounds near what was measured on bdd678d/2026-12-20 (RESULTS.md's run, then this branch's). The
+# fused errors are lockstep runs, but where in the ZigBee noise a kill and a restart fall depends
+# on wall-clock node start-ups, so they move by a few cm from run to run.
+A_ODOM_GAP_MAX_M = 0.005            # a, odometry vs truth after the restart: 2.18, 2.23 mm; was 1 cm
+B_PREDICTING_ERROR_MAX_M = 0.10     # b, localizer dead: 2.9, 2.8 cm while predicting; was 0.5 m
+B_FUSED_AGAIN_ERROR_MAX_M = 0.10    # b, fusing again: 2.9, 2.8 cm in the second before the EKF dies; was 0.5 m
+C_UNTIL_OK_ERROR_MAX_M = 0.06       # c, emulator dead until ok: 2.2 cm (odometry alone is good here); was 0.3 m
+C_FUSED_AGAIN_ERROR_MAX_M = 0.20    # c, 0-10 s after ok: 9.0 cm 5-10 s after, the tight EKF's noise level; was 0.3 m
+# c: from the restart to "ok" in sim time, but the time is the emulator's start-up (a Python process
+# importing rclpy: wall time) run at whatever rate lockstep reaches meanwhile: 4.0 s measured, a
+# timing figure the bound leaves room for on a loaded machine (issue 19 point 2), not a tight one.
+C_BACK_TO_OK_MAX_S = 30.0
 
 
 def report(line: str) -> None:
@@ -132,7 +144,7 @@ def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_fol
            f"{min(commands_after):.2f} s, odometry vs truth over {len(common)} periods: max {gap * 1000:.2f} mm")
     assert bridge_flagged_after <= sim_timeout_s + 2.0
     assert min(commands_after) < 0.05, "the restarted run is answered from its first periods"
-    assert len(common) > 250 and gap < 0.01
+    assert len(common) > 250 and gap < A_ODOM_GAP_MAX_M
 
 
 FUSED_START = [1.0, 4.0, 0.7853982]   # inside the thesis's readers' triangle
@@ -218,7 +230,8 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
     report(f"b EKF killed at sim {ekf_killed_sim:.2f} s at {v_at_kill:.3f} m/s: below 1 cm/s {stopped_after:.2f} s "
            f"(sim) later")
     assert predict_only_sim - killed_sim <= zigbee_timeout_s + 3.0   # the timeout plus a fix window and a diagnostic period
-    assert fused_error(killed_sim, back_sim) < 0.5 and fused_error(back_sim - 1.0, ekf_killed_sim) < 0.5
+    assert fused_error(killed_sim, back_sim) < B_PREDICTING_ERROR_MAX_M
+    assert fused_error(back_sim - 1.0, ekf_killed_sim) < B_FUSED_AGAIN_ERROR_MAX_M
     assert "silent for more than" in controller_log and "brakes applied" in bridge_log
     assert v_at_kill > 0.1 and stopped_after <= 2.0
     assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= ekf_killed_sim + 2.0)
@@ -299,20 +312,22 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
            f"std {std_back * 100:.1f} cm and det P x{det_back / det_restart:.3f} 10 s later; "
            f"error max {worst(error, killed_sim - 5.0, killed_sim) * 100:.1f} cm in the 5 s before the kill, "
            f"{worst(error, killed_sim, back_sim) * 100:.1f} cm until ok, {at(error, restarted_sim) * 100:.1f} cm "
-           f"at the restart, {worst(error, back_sim + 5.0, back_sim + 10.0) * 100:.1f} cm 5-10 s after ok; "
+           f"at the restart, {worst(error, back_sim, back_sim + 5.0) * 100:.1f} cm 0-5 s and "
+           f"{worst(error, back_sim + 5.0, back_sim + 10.0) * 100:.1f} cm 5-10 s after ok; "
            f"events {events}")
     assert predict_only_sim - killed_sim <= zigbee_timeout_s + 2.0   # the timeout plus a diagnostics period
     assert len(predicting) > 200 and all(growth), "det P grows every period while predicting"
     assert det_restart > 1.5 * det_kill
     assert any("restarting zigbee_emulator (#1)" in e for e in events)
-    assert back_sim - restarted_sim <= 30.0
+    assert back_sim - restarted_sim <= C_BACK_TO_OK_MAX_S
     # det P, not the position std: fusing again first pins the heading, and the position std may sit
     # at the filter's steady level (12-13 cm at 4 dB, tight) above the one it had at the restart
     # (seen in CI: 12.0 -> 13.0 cm while det P fell x0.34).
     assert det_back < det_restart
     # Odometry alone is good on this line: the error need not grow while predicting, and fusing
     # again brings it back to the readers' noise level, not below it.
-    assert worst(error, killed_sim, back_sim + 10.0) < 0.3
+    assert worst(error, killed_sim, back_sim) < C_UNTIL_OK_ERROR_MAX_M
+    assert worst(error, back_sim, back_sim + 10.0) < C_FUSED_AGAIN_ERROR_MAX_M
 
 
 # ------------------------------------------------------------------------------------------
