@@ -59,6 +59,7 @@ SEED = 2                      # experiment_via_points' own seed
 FAULTY = 1                    # the reader at (4.00, 6.80, 0.74), nearest the route
 FAULT_START = 10.0
 SETTLED = 5.0                 # metrics skip the first 5 s, as the scenario's transient_s
+SILENCE_DET_GROWTH = (4.0, 20.0)   # det P over the 30 s silence: measured x8.75 on bdd678d/2026-12-20
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +114,10 @@ def test_zigbee_silence_predicts_only_grows_the_covariance_and_reconverges_withi
     assert np.all(np.diff(P[:, 2, 2]) > 0.0)
     position_variance = P[:, 0, 0] + P[:, 1, 1]
     assert position_variance[-1] > 3.0 * position_variance[0]
+    # README's x8.75 (seeded, deterministic): neither a filter that stops growing its uncertainty
+    # nor one that inflates it far beyond the process noise's.
+    det_growth = float(np.linalg.det(P[-1]) / np.linalg.det(P[0]))
+    assert SILENCE_DET_GROWTH[0] < det_growth < SILENCE_DET_GROWTH[1], det_growth
 
     back = run.between(silence[1] + 10.0, math.inf)               # 10 s after the readings return
     rms_back, rms_free = run.rms(silence[1] + 10.0), fault_free.rms(silence[1] + 10.0)
@@ -123,7 +128,7 @@ def test_zigbee_silence_predicts_only_grows_the_covariance_and_reconverges_withi
 
     first_ok_after = float(run.t[after][np.argmax(modes[after] == STATUS_OK)])
     report("silence", first_timeout_s=first_timeout, first_ok_after_s=first_ok_after,
-           det_growth=float(np.linalg.det(P[-1]) / np.linalg.det(P[0])),
+           det_growth=det_growth,
            variance_growth=float(position_variance[-1] / position_variance[0]),
            error_start_m=error_at(silence[0]), error_end_m=error_at(silence[1]), rms_10s_after_m=rms_back,
            max_10s_after_m=float(run.error[back].max()), fault_free_rms_m=rms_free)
