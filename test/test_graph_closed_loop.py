@@ -32,8 +32,32 @@ TRUTH = ("controller.feedback=truth",)
 SHORT_RUN = ("duration_s=8", "transient_s=2")   # the determinism runs: catch-up at 24 V included
 WEAK_MOTORS = ("plant.k=0.009",)                  # 40 % below the nominal 0.015 Nm/V
 WEAK_MOTOR_RUN = ("duration_s=30",)               # e: the first half of the via-points route
-TRACKING_TOLERANCE_CM = 0.5
-RELATIVE_TOLERANCE = 0.2
+# Lockstep runs with one seed are deterministic (test d) but for a bridge watchdog trip on a loaded
+# machine (one in a rerun at load 11 moved the line's figures in the 4th digit), so the bounds sit
+# 2-3x from what they gave, measured on bdd678d/2026-12-20 (line / via points):
+# a: dead reckoning (odom feedback): ground-truth mean 0.1024 / 0.1067 cm (the bound was the
+#    thesis's 8.874 / 9.248 cm), the controller's own error 0.0013 / 0.0005 cm (the bound was 1 cm).
+ODOM_MEAN_CM_MAX = 0.3
+ODOM_VS_FEEDBACK_CM_MAX = 0.005
+# b: ground-truth feedback: mean 0.00159 / 0.00121 cm (the bound was 1 cm).
+TRUTH_MEAN_CM_MAX = 0.004
+# c: graph against the core model: within RELATIVE_TOLERANCE of each other, or both below a floor
+# about 2-3x the graph's own figure where they differ by a ratio that means nothing (was: within
+# 20 % or 0.5 cm). On truth feedback the line agrees within 2 % (rms 0.002198 / 0.002175, max
+# 0.01844 / 0.01813 cm); the via points, with no saturation, differ 8x at 1e-3 cm (mean 0.001207 /
+# 0.000144 cm, max 0.002489 / 0.000301 cm). On odometry the graph's encoder quantisation and PyBullet
+# contact make its ground-truth error 40-600x the model's (line mean 0.1024 / 0.0024, via points
+# 0.1067 / 0.00016 cm); its own feedback error 0.0013 / 0.0016 (line), 0.00051 / 0.00015 (via points).
+RELATIVE_TOLERANCE = 0.05      # was 0.2
+FLOOR_CM = {
+    # graph up to: 0.1067, 0.1136, 0.1649, 0.0433 cm; vs feedback 0.0016 cm (the model's, line)
+    "odom": {"mean_cm": 0.3, "rms_cm": 0.3, "max_cm": 0.4, "cross_track_mean_cm": 0.12, "vs_feedback_mean_cm": 0.005},
+    # graph (via points): 0.001207, 0.001355, 0.002489, 0.000878 cm; vs feedback = mean
+    "truth": {"mean_cm": 0.004, "rms_cm": 0.004, "max_cm": 0.008, "cross_track_mean_cm": 0.003,
+              "vs_feedback_mean_cm": 0.004},
+}
+BETA_RELATIVE_TOLERANCE = 0.02     # beta_hat_final: 3.442 / 3.459 (0.5 %) on the line's odometry; was 0.2
+SATURATED_TOLERANCE = 0.005        # saturated_fraction: 0.2230 / 0.2216 on the line; was 0.02
 ADAPTIVE_TOLERANCE = 0.05                         # e: adaptive may be up to 5 % worse than (3.38)
 RUN_TIMEOUT_S = 900.0          # a hang detector, not a speed test: a busy 2-core machine runs at a fraction of real time
 
@@ -115,9 +139,10 @@ def test_a_dead_reckoning_feedback_tracks_within_1cm(graph_run, scenario):
     assert metrics["scenario"]["feedback"] == "odom" and metrics["run"]["mode"] == "lockstep"
     assert tracking["n_samples"] == expected_samples(metrics), "the run lost controller periods"
     assert control["missed_periods"] == 0
-    assert tracking["vs_feedback_mean_cm"] < 1.0
-    # On a simulated floor dead reckoning drifts far less than on the thesis's real one.
-    assert tracking["mean_cm"] < THESIS_MEAN_CM[scenario]
+    assert tracking["vs_feedback_mean_cm"] < ODOM_VS_FEEDBACK_CM_MAX
+    # On a simulated floor dead reckoning drifts far less than on the thesis's real one: encoder
+    # quantisation only, a millimetre.
+    assert tracking["mean_cm"] < ODOM_MEAN_CM_MAX < THESIS_MEAN_CM[scenario]
 
 
 # ----------------------------------------------------------------------------------------- b
@@ -130,7 +155,7 @@ def test_b_ground_truth_feedback_tracks_within_1cm(graph_run, scenario):
     assert metrics["scenario"]["feedback"] == "truth"
     assert tracking["n_samples"] == expected_samples(metrics)
     assert metrics["control"]["missed_periods"] == 0
-    assert tracking["mean_cm"] < 1.0
+    assert tracking["mean_cm"] < TRUTH_MEAN_CM_MAX
     # With truth feedback the controller's own error is the ground-truth error.
     assert tracking["vs_feedback_mean_cm"] == pytest.approx(tracking["mean_cm"], rel=1e-6, abs=1e-9)
 
@@ -144,11 +169,12 @@ def test_c_graph_agrees_with_the_core_model_runner(graph_run, model_run, scenari
     rows = []
     for key in ("mean_cm", "rms_cm", "max_cm", "cross_track_mean_cm", "vs_feedback_mean_cm"):
         g, m = graph["tracking"][key], model["tracking"][key]
-        rows.append((key, g, m, close(g, m, TRACKING_TOLERANCE_CM)))
+        floor = FLOOR_CM[graph["scenario"]["feedback"]][key]
+        rows.append((key, g, m, close(g, m, 0.0) or max(g, m) <= floor))
     g_beta, m_beta = graph["control"]["beta_hat_final"], model["control"]["beta_hat_final"]
-    rows.append(("beta_hat_final", g_beta, m_beta, close(g_beta, m_beta, 0.0)))
+    rows.append(("beta_hat_final", g_beta, m_beta, close(g_beta, m_beta, 0.0, BETA_RELATIVE_TOLERANCE)))
     g_sat, m_sat = graph["control"]["saturated_fraction"], model["control"]["saturated_fraction"]
-    rows.append(("saturated_fraction", g_sat, m_sat, close(g_sat, m_sat, 0.02)))
+    rows.append(("saturated_fraction", g_sat, m_sat, close(g_sat, m_sat, SATURATED_TOLERANCE, 0.0)))
     report(f"c {scenario} {list(feedback)}: " +
            ", ".join(f"{key} graph {g:.4g} model {m:.4g}" for key, g, m, _ in rows))
     assert graph["tracking"]["n_samples"] == model["tracking"]["n_samples"] + 1   # + the final state
