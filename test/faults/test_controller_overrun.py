@@ -10,7 +10,8 @@ outlasts the watchdog. What must hold:
   stale voltages): the stalled periods get no command, and the controller counts them as missed;
 * the simulator counts the periods it stepped on an older voltage (late_voltage_periods);
 * the long stall trips the bridge's watchdog: 0 V and the brakes, released when commands resume;
-* nothing published is NaN; the robot tracks its line again (within 5 cm) 2 s after the last stall.
+* nothing published is NaN; the robot tracks its line again 2 s after the last stall (within 5 mm
+  when the controller answered nearly every period since, 5 cm when the machine stalled it too).
 
 Measured numbers are printed (pytest -s) with the prefix "[overrun]".
 """
@@ -40,9 +41,15 @@ SHORT_STALLS_S = (0.03, 0.05, 0.08, 0.04, 0.06, 0.08, 0.03, 0.07)
 BETWEEN_STALLS_S = 0.5
 LONG_STALL_S = 0.3
 RECOVERY_S = 2.0
-# Tracking, not lost: 1-2 mm on an idle machine; a loaded one stalls every node now and then (and
-# the realtime loop with them), which alone has cost 4 cm.
-TRACKED_M = 0.05
+# Tracking, not lost, from RECOVERY_S after the last stall. A realtime run on a loaded machine: the
+# machine stalls every node now and then (and the realtime loop with them), which alone has cost
+# 4 cm, so the bound depends on whether the controller answered every period of that stretch.
+TRACKED_CLEAN_M = 0.005     # the controller answered (nearly) every period from the long stall's end on:
+#                             measured 1.4 mm (RESULTS.md's run), 1.3 mm (2 periods unanswered) and 1.4 mm
+#                             (6, at most 2 in a row) on bdd678d/2026-12-20 at load 7; was 5 cm
+TRACKED_M = 0.05            # the machine stalled the controller there too (not the test's stalls)
+CLEAN_UNANSWERED = 10       # "nearly": at most this many periods unanswered, ...
+CLEAN_GAP = 3               # ... none of them more than this many in a row
 FIRST_STALL_AT_SIM_S = 5.0
 
 
@@ -182,7 +189,17 @@ def test_overrunning_controller_skips_its_backlog_trips_the_watchdog_on_a_long_s
     before = error(first_stall_sim - 1.0, first_stall_sim)
     during = error(first_stall_sim, resumed_sim + RECOVERY_S)
     after = error(resumed_sim + RECOVERY_S, max(reference))
+    # Periods the controller left unanswered after the long stall's gap, the largest (stamps are
+    # exact; the probe's resumed_sim may lag): the machine's stalls, not the test's.
+    long_gap_end = max(zip(after_start, after_start[1:]), key=lambda pair: pair[1] - pair[0])[1]
+    recovery = [t for t in after_start if t >= long_gap_end]
+    recovery_gaps = [round((b - a) / period) - 1 for a, b in zip(recovery, recovery[1:])]
+    unanswered = sum(recovery_gaps)
+    clean = unanswered <= CLEAN_UNANSWERED and max(recovery_gaps, default=0) <= CLEAN_GAP
+    bound = TRACKED_CLEAN_M if clean else TRACKED_M
     report(f"tracking error (truth vs reference): max {before * 1000:.1f} mm in the 1 s before the stalls, "
-           f"{during * 1000:.1f} mm during them and the {RECOVERY_S:g} s after, {after * 1000:.1f} mm from then on")
-    assert after <= TRACKED_M
+           f"{during * 1000:.1f} mm during them and the {RECOVERY_S:g} s after, {after * 1000:.1f} mm from then on "
+           f"({unanswered} periods unanswered after the stalls, at most {max(recovery_gaps, default=0)} in a row: "
+           f"bound {bound * 1000:g} mm)")
+    assert after <= bound
     assert "Traceback" not in controller_log
