@@ -36,6 +36,20 @@ def ros_domain(request):
 
 
 @pytest.fixture(scope="module")
+def graph_domain(ros_domain):
+    """Graphs started by the orchestrator join this module's isolated domain (or, if a process
+    outside the test run's domain locks sits on it, another quiet one)."""
+    if str(REPO / "test") not in sys.path:
+        sys.path.insert(0, str(REPO / "test"))
+    import graph_helpers
+    with graph_helpers.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
+        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
+        patch.setenv("ROS_DOMAIN_ID", str(domain))   # the orchestrator's start gate joins it too
+        patch.setenv("MPLBACKEND", "Agg")
+        yield domain
+
+
+@pytest.fixture(scope="module")
 def ros_env(ros_domain) -> dict[str, str]:
     """The environment for subprocesses: this module's domain, and src/ importable."""
     env = dict(os.environ)

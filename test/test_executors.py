@@ -70,15 +70,6 @@ def test_a_node_on_either_executor_exits_0_on_sigint_and_a_bad_one_exits_2(ros_e
             proc.wait()
 
 
-@pytest.fixture(scope="module")
-def graph_domain(ros_domain):
-    with gh.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
-        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
-        patch.setenv("ROS_DOMAIN_ID", str(domain))
-        patch.setenv("MPLBACKEND", "Agg")
-        yield domain
-
-
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_lockstep_run_on_the_events_executor_gives_the_same_metrics(graph_domain, tmp_path, monkeypatch):

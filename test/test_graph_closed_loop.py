@@ -67,17 +67,6 @@ def report(line: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def graph_domain(ros_domain):
-    """Graphs started by the orchestrator join this module's isolated domain (or, if a process
-    outside the test run's domain locks sits on it, another quiet one)."""
-    with gh.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
-        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
-        patch.setenv("ROS_DOMAIN_ID", str(domain))   # the orchestrator's start gate joins it too
-        patch.setenv("MPLBACKEND", "Agg")
-        yield domain
-
-
-@pytest.fixture(scope="module")
 def graph_run(graph_domain, tmp_path_factory):
     """run(scenario, *overrides, repeat=0) -> (metrics, out dir); each distinct run happens once per
     module (``repeat`` > 0 asks for another run of the same scenario)."""

@@ -51,15 +51,6 @@ def report(line: str) -> None:
     print(f"[realism] {line}", flush=True)
 
 
-@pytest.fixture(scope="module")
-def graph_domain(ros_domain):
-    with gh.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
-        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
-        patch.setenv("ROS_DOMAIN_ID", str(domain))
-        patch.setenv("MPLBACKEND", "Agg")
-        yield domain
-
-
 def final_drift_cm(record) -> float:
     return float(np.hypot(*(record.odom_pose[-1, :2] - record.truth_pose[-1, :2]))) * 100.0
 

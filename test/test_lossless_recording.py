@@ -74,15 +74,6 @@ def test_leading_stamp_reads_header_and_clock_cdr():
 
 # -- the graph ------------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def graph_domain(ros_domain):
-    with gh.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
-        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
-        patch.setenv("ROS_DOMAIN_ID", str(domain))
-        patch.setenv("MPLBACKEND", "Agg")
-        yield domain
-
-
 def _recorder_pid(bag_dir: Path) -> int | None:
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():

@@ -12,9 +12,9 @@ loads, dumps and runs exactly as before. The keys, their ideal values, ranges an
 ::
 
     plant:
-      profile: ideal | thesis_hall       # thesis_hall: PROVISIONAL, uncalibrated
-      radius_spread: 0.003               # rel. std of the effective wheel radius, per wheel
-      radius_bias: -0.003                # rel. mean error of the effective radius
+      profile: ideal | thesis_hall       # thesis_hall: two parameters fitted to Table 3.2 (bench realism)
+      radius_spread: 0.00141             # rel. std of the effective wheel radius, per wheel
+      radius_bias: -0.007                # rel. mean error of the effective radius
       gain_spread, friction_spread       # rel. std of k_i; of c_i and f_i
       motor_coulomb_nm: 0.02             # mean Coulomb friction added per wheel [Nm]
       mount_angle_spread, axle_yaw_spread   # [rad] std
