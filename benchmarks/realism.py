@@ -45,6 +45,9 @@ TOLERANCE = 0.20
 THESIS = {"experiment_line": {"mean_cm": 8.874, "std_cm": 4.223, "table": "3.2", "role": "calibration"},
           "experiment_via_points": {"mean_cm": 9.248, "std_cm": 5.086, "table": "3.3", "role": "prediction"}}
 STATIC_SHADOWING_DB = 4.0       # the scenarios' zigbee.shadowing_db
+# The field's std under the same radio profile otherwise: how small it must be for the thesis's figures.
+STATIC_SWEEP_DB = (0.5, 1.0, 2.0)
+STATIC_SWEEP_SEEDS = tuple(range(1, 21))
 # The fit: two named free parameters, everything else at the profile's mid-range values.
 # * radius_bias: the common shortfall of the effective wheel radius (tyre and roller compression),
 #   an along-track scale error: its error grows with distance, std/mean about 0.48 on the line;
@@ -90,9 +93,9 @@ def _calibrate_in_field(emulator: RssiEmulator, reader: int, rng: np.random.Gene
     return fit_log_distance(np.array(d), np.array(rssi))
 
 
-def static_trial(seed: int) -> dict:
+def static_trial(seed: int, shadowing_db: float = STATIC_SHADOWING_DB) -> dict:
     """One site (fields, biases) of the thesis_hall radio: the Fig. 2.9 fixes by the thesis's pipeline."""
-    reading_std, environment = RADIO_PROFILES[PROFILE].channel(STATIC_SHADOWING_DB, len(loc.READERS), seed)
+    reading_std, environment = RADIO_PROFILES[PROFILE].channel(shadowing_db, len(loc.READERS), seed)
     rng = np.random.default_rng([seed, 99])
     calibration_emulator = RssiEmulator(loc.READERS, loc.TRUE_A, loc.TRUE_N, shadowing_db=reading_std, rng=rng,
                                         environment=environment)
@@ -107,7 +110,11 @@ def static_trial(seed: int) -> dict:
         window = [[r[i][1] for r in readings if r[i][1] is not None] for i in range(len(loc.READERS))]
         fix = loc.ls_fix(window, calibrations, sigma_db)
         errors[f"{truth_xy[0]:g},{truth_xy[1]:g}"] = None if fix is None else 100.0 * float(np.hypot(*(fix.xy - truth_xy)))
-    return {"seed": seed, "errors_cm": errors}
+    return {"seed": seed, "shadowing_db": shadowing_db, "errors_cm": errors}
+
+
+def _sweep_trial(job: tuple) -> dict:
+    return static_trial(job[1], job[0])
 
 
 def summarise(trials: list[dict], name: str) -> dict:
@@ -160,6 +167,8 @@ def main() -> None:
     keep = 0.0 if args.budget_s is None else 0.1 * args.budget_s     # the static fixes take ~1 s a site
     trials = _pool_map(experiment_trial, jobs, deadline, keep_s=keep)
     static = _pool_map(static_trial, list(seeds), deadline)
+    sweep_seeds = STATIC_SWEEP_SEEDS[:2] if args.quick else STATIC_SWEEP_SEEDS
+    sweep = _pool_map(_sweep_trial, [(db, seed) for db in STATIC_SWEEP_DB for seed in sweep_seeds], deadline)
     experiments = {name: summarise(trials, name) for name in THESIS}
     static_table = {}
     for truth_xy, thesis_xy in loc.FIG_2_9.items():
@@ -167,6 +176,12 @@ def main() -> None:
         values = [s["errors_cm"][key] for s in static if s["errors_cm"][key] is not None]
         static_table[key] = {**common.percentiles(values, digits=1), "failed": len(static) - len(values),
                              "thesis_cm": round(100 * float(np.hypot(*(np.array(thesis_xy) - truth_xy))), 1)}
+    sweep_table = {}
+    for db in STATIC_SWEEP_DB:
+        rows = [t for t in sweep if t["shadowing_db"] == db]
+        sweep_table[f"{db:g}"] = {key: common.percentiles([t["errors_cm"][key] for t in rows
+                                                           if t["errors_cm"][key] is not None], digits=1)
+                                  for key in (rows[0]["errors_cm"] if rows else {})}
     from omniguide_core.platform.realism import PLANT_PROFILES
     profile = PLANT_PROFILES[PROFILE]
     results = {"profile": PROFILE, "seeds": list(seeds), "tolerance": TOLERANCE,
@@ -174,7 +189,8 @@ def main() -> None:
                "free_parameters": {"radius_bias": profile.radius_bias,
                                    "geometry_scale": round(profile.radius_spread / GEOMETRY_MID_RANGE["radius_spread"], 4),
                                    **{k: getattr(profile, k) for k in GEOMETRY_MID_RANGE}},
-               "experiments": experiments, "static": static_table,
+               "experiments": experiments, "static": static_table, "static_sweep": sweep_table,
+               "static_shadowing_db": STATIC_SHADOWING_DB,
                "cpu_s_per_run": common.mean_std([t["cpu_s"] for t in trials], 1)}
     line, via = experiments["experiment_line"], experiments["experiment_via_points"]
     summary = (f"thesis_hall, {len(seeds)} seeds, dead reckoning from the known start: line mean {line['mean_cm']['mean']:.2f} "
@@ -215,7 +231,28 @@ def render(document: dict) -> str:
         "shadowing field, reader biases; calibrated at the site), position error [cm]:",
         "",
         common.table(["true position [m]", "thesis (Fig. 2.9)", "median", "p90", "n", "failed"], static_rows),
+        "",
+        f"The same with a weaker field (its std; the scenarios' is {r.get('static_shadowing_db', 4.0):g} dB), median "
+        "position error [cm] over 20 sites:",
+        "",
+        common.table(["field std [dB]", *r["static"].keys()],
+                     [[db, *[row.get(k, {}).get("p50") for k in r["static"]]] for db, row in r.get("static_sweep", {}).items()]),
     ])
+
+
+def behind(document: dict) -> list[str]:
+    r = document["results"]
+    out = []
+    for name, e in r["experiments"].items():
+        if not e["within_20_percent"]:
+            out.append(f"realism: {name} on thesis_hall ({e['thesis']['role']}): mean / std {e['mean_cm']['mean']:.2f} / "
+                       f"{e['std_cm']['mean']:.2f} cm against Table {e['thesis']['table']}'s {e['thesis']['mean_cm']:g} / "
+                       f"{e['thesis']['std_cm']:g} cm (x{e['ratio']['mean_cm']:.2f} / x{e['ratio']['std_cm']:.2f})")
+    for key, v in r["static"].items():
+        if v.get("p50", 0.0) > 2 * v["thesis_cm"]:
+            out.append(f"realism: static fix at {key} under the thesis_hall radio: {v['p50']:.0f} cm median against "
+                       f"the {v['thesis_cm']:g} cm of Fig. 2.9")
+    return out
 
 
 if __name__ == "__main__":
