@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from . import paths
+from .hosts import HostsError
 
 
 def _cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
@@ -47,7 +48,8 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
     from .report import print_summary
     metrics, files = run_graph_scenario(args.scenario, Path(args.out), overrides=args.set or [],
                                         record_bag=not args.no_bag, restart_policy=args.restart_policy,
-                                        view=_view(args), mode=args.mode, executor=args.executor)
+                                        view=_view(args), mode=args.mode, executor=args.executor,
+                                        hosts=args.hosts)
     print_summary(metrics, files, Path(args.out))
     return 0
 
@@ -122,6 +124,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_restart_policy(p)
     _add_executor(p)
     add_view_arguments(p, flag=True)
+    p.add_argument("--hosts", nargs="+", metavar="HOST[:NODE,...]",
+                   help="run the nodes on emulated hosts (network namespaces; needs root): 'robot,infra' "
+                        "puts simulator, bridge, controller on robot and zigbee_emulator, localizer, ekf and "
+                        "the recorder on infra; or place them yourself, 'robot:simulator,bridge,controller "
+                        "infra:zigbee_emulator,localizer,ekf,recorder' (an unplaced recorder goes on the last host)")
     p.set_defaults(func=_cmd_scenario_run)
     p = scenario.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenario_list)
@@ -155,6 +162,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args, extra) or 0)
     except KeyboardInterrupt:
         return 130
+    except HostsError as exc:
+        # A placement that cannot work, or a machine that does not let this process make hosts.
+        if os.environ.get("OMNIGUIDE_TRACEBACK"):
+            raise
+        print(f"omniguide: error: {exc}", file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError) as exc:
         # Config and scenario errors are user errors: one clear line, no traceback.
         if os.environ.get("OMNIGUIDE_TRACEBACK"):

@@ -23,8 +23,9 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterator, Sequence
 
 import yaml
 
@@ -32,6 +33,7 @@ from omniguide_core.scenario.files import load_scenario
 from omniguide_core.scenario.schema import scenario_to_dict
 
 from .dds import claim_domain_id
+from .hosts import NETWORK_DDS_ENV, EmulatedHosts, HostsError, inside_namespace, open_hosts
 from .progress import Progress
 from .run_params import build_run_params, pace_by_recorder, relax_watchdog_for_lockstep, write_params_file
 
@@ -140,13 +142,15 @@ class Graph:
     """The node processes of one run, and their clean start and stop."""
 
     def __init__(self, out_dir: Path, params_file: Path, env: dict[str, str], restart_policy: str = "stop",
-                 nodes: dict[str, tuple[str, str]] | None = None) -> None:
+                 nodes: dict[str, tuple[str, str]] | None = None,
+                 place: Callable[[str, list[str]], list[str]] | None = None) -> None:
         if restart_policy not in ("stop", "restart"):
             raise ValueError(f"restart policy must be 'stop' or 'restart', got '{restart_policy}'")
         self.out_dir = out_dir
         self.params_file = params_file
         self.env = env
         self.restart_policy = restart_policy
+        self.place = place or (lambda name, command: command)   # (node, command) -> the command on its host
         (out_dir / "logs").mkdir(parents=True, exist_ok=True)
         self.nodes = {name: NodeProcess(name, pkg, exe, out_dir / "logs" / f"{name}.log")
                       for name, (pkg, exe) in (nodes or NODE_EXECUTABLES).items()}
@@ -169,7 +173,7 @@ class Graph:
         return command
 
     def start_node(self, node: NodeProcess, restart: bool = False) -> None:
-        command = self.node_command(node, restart)
+        command = self.place(node.name, self.node_command(node, restart))
         log = open(node.log_path, "ab")
         # A session of its own: a Ctrl-C in the terminal reaches only the orchestrator, which
         # stops the nodes in order (clock first) and finalizes the bag.
@@ -256,16 +260,40 @@ class Graph:
             time.sleep(STOP_POLL_S)
 
 
-def start_gate(env: dict[str, str], expected_nodes: list[str], recorded: bool, watch_clock: bool = True):
+def start_gate(env: dict[str, str], expected_nodes: list[str], recorded: bool, watch_clock: bool = True,
+               namespace: str | None = None):
     """The supervisor.Supervisor of a run: an rclpy node in this process, on the run's domain
     (``env`` from private_ros_env), that waits for ``expected_nodes`` (and, when ``recorded``,
     for the recorder's readiness), starts the sim and sees the recorder go quiet at the end. Its
-    ``node`` may host more subscriptions (probes)."""
-    # rcl reads the discovery range from the environment; the domain id is passed explicitly.
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    ``node`` may host more subscriptions (probes). ``namespace``: the network namespace of the
+    emulated host it joins (its DDS sockets are made there)."""
+    # rcl reads the discovery range (and Fast DDS its transports) from the environment at init;
+    # the domain id is passed explicitly.
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     from .supervisor import Supervisor
-    return Supervisor(expected_nodes, recorded, domain_id=int(env["ROS_DOMAIN_ID"]), watch_clock=watch_clock)
+    with _environment_for_init(env, ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")), \
+            (inside_namespace(namespace) if namespace else nullcontext()):
+        return Supervisor(expected_nodes, recorded, domain_id=int(env["ROS_DOMAIN_ID"]), watch_clock=watch_clock)
+
+
+@contextmanager
+def _environment_for_init(env: dict[str, str], keys: Sequence[str]) -> Iterator[None]:
+    """``keys`` as ``env`` has them (or absent) in os.environ for the block only."""
+    saved = {key: os.environ.get(key) for key in keys}
+    try:
+        for key in keys:
+            _set_or_drop(os.environ, key, env.get(key))
+        yield
+    finally:
+        for key, value in saved.items():
+            _set_or_drop(os.environ, key, value)
+
+
+def _set_or_drop(environ, key: str, value: str | None) -> None:
+    if value is None:
+        environ.pop(key, None)
+    else:
+        environ[key] = value
 
 
 def recorder_command(bag_dir: Path, nodes: list[str], paced: bool) -> list[str]:
@@ -294,12 +322,48 @@ def _hold_signals() -> dict[int, Any]:
     return {sig: signal.signal(sig, _stopping_already) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
+def run_hosts(hosts: Sequence[str] | None, view, nodes: list[str], env: dict[str, str],
+              domain_lock) -> EmulatedHosts | None:
+    """The run's emulated hosts, created, with ``env`` set to discover across them; None on one host.
+    On failure the run's domain id is released: nothing else of the run exists yet."""
+    if hosts is None:
+        return None
+    try:
+        if view is not None:
+            raise HostsError("--view serves the graph from this host's loopback, which --hosts leaves; run without --view")
+        network = open_hosts(hosts, list(NODE_EXECUTABLES), nodes, int(env["ROS_DOMAIN_ID"]))
+    except BaseException:
+        if domain_lock is not None:
+            domain_lock.close()
+        raise
+    env.update(NETWORK_DDS_ENV)
+    print("[omniguide] hosts: " + ", ".join(
+        f"{host} {info['address']} ({', '.join(info['placed']) or 'nothing placed'})"
+        for host, info in network.describe().items()), flush=True)
+    return network
+
+
+def close_hosts(network: EmulatedHosts | None) -> dict | None:
+    """Remove the run's hosts; what the run's metrics say of them (placement, bytes over each link)."""
+    if network is None:
+        return None
+    try:
+        return {"hosts": network.describe(), "link_bytes": network.link_bytes()}
+    except HostsError as exc:
+        return {"hosts": network.describe(), "link_bytes": None, "error": str(exc)}
+    finally:
+        network.remove()
+
+
 def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
                        mode: str | None = None, restart_policy: str = "stop",
-                       view: tuple[str, int] | None = None, executor: str | None = None) -> tuple[dict, list[Path]]:
+                       view: tuple[str, int] | None = None, executor: str | None = None,
+                       hosts: Sequence[str] | None = None) -> tuple[dict, list[Path]]:
     """Run the node graph on a scenario; write out/metrics.json, pictures, logs and out/bag.
     ``view``: (host, port) of a live Foxglove view (omniguide_cli.view) served beside the run.
-    ``executor``: the nodes' rclpy executor (omniguide_ros.runtime.EXECUTORS), else OMNIGUIDE_EXECUTOR's."""
+    ``executor``: the nodes' rclpy executor (omniguide_ros.runtime.EXECUTORS), else OMNIGUIDE_EXECUTOR's.
+    ``hosts``: the nodes placed on emulated hosts, as ``--hosts`` spells it (omniguide_cli.hosts);
+    None runs them all here."""
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_ref, list(overrides))
     mode = mode or getattr(scenario, "mode", None) or "lockstep"
@@ -319,11 +383,19 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     if bag_dir is not None and bag_dir.exists():
         import shutil
         shutil.rmtree(bag_dir)
-    graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=started_nodes(node_params))
+    nodes = started_nodes(node_params)
+    network = run_hosts(hosts, view, list(nodes), env, domain_lock)
+    graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=nodes,
+                  place=network.node_command if network else None)
     if bag_dir is not None:
         # Every topic recorded (the recorder's own /recorder/progress and /diagnostics too).
         graph.add_process(RECORDER, recorder_command(bag_dir, list(graph.nodes), paced=True))
-    supervisor = start_gate(env, list(graph.nodes), recorded=bag_dir is not None)
+    try:
+        supervisor = start_gate(env, list(graph.nodes), recorded=bag_dir is not None,
+                                namespace=network.namespace_of(RECORDER) if network else None)
+    except BaseException:
+        close_hosts(network)
+        raise
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
     # Explicitly, as ros2 launch does: a process started with SIGINT ignored (a background job of
     # a script inherits SIG_IGN, and Python then installs no KeyboardInterrupt) must still stop
@@ -375,6 +447,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
             stop_view_process(view_process)
         shutdown_s = time.monotonic() - shutdown_began
         supervisor.close()
+        hosts_info = close_hosts(network)
         signal.signal(signal.SIGINT, previous_sigint)
         signal.signal(signal.SIGTERM, previous_sigterm)
         if domain_lock is not None:
@@ -388,6 +461,8 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         raise KeyboardInterrupt
     run_info = {"wall_s": wall_run_s or (time.monotonic() - began), "mode": mode,
                 "exit_codes": exit_codes, "bag": str(bag_dir) if bag_dir else None}
+    if hosts_info is not None:
+        run_info["hosts"] = hosts_info
     if bag_dir is None:
         return {"run": run_info}, []
     from .report import report_from_bag

@@ -185,6 +185,8 @@ def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path,
     # build_metrics wants a wall time; one the bag does not hold is reported as unknown, not invented.
     run_info = {"wall_s": float(wall_s) if wall_s else 1.0, "mode": run.get("mode") or "unknown"}
     metrics = build_metrics(record, scenario_info, run_info, localization_init=initialization)
+    if run.get("hosts"):
+        metrics["hosts"] = run["hosts"]   # where the nodes ran, and what crossed the network
     warnings = []
     if not wall_s:
         metrics["run"]["wall_s"] = metrics["run"]["rtf"] = None
