@@ -21,3 +21,5 @@ bridge:
     tcp_enabled: true
     tcp_host: 127.0.0.1         # the register socket binds to loopback unless configured otherwise
     tcp_port: 0                 # 0 = an ephemeral port (logged and shown on /diagnostics)
+    tcp_allow: ["127.0.0.1"]    # clients served (IPv4 addresses or networks, "0.0.0.0/0" = any); others are
+                                # closed at accept and counted (/diagnostics tcp_refused_clients)

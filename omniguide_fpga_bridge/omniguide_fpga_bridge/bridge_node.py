@@ -35,6 +35,7 @@ from omniguide_core.node_params import BRIDGE
 from omniguide_core.platform.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.wheel_slip import WheelSlipDetector
+from omniguide_core.sopc.client_allow_list import ClientAllowList
 from omniguide_core.sopc.dac import DacCodec
 from omniguide_core.sopc.encoder_monitor import EncoderFreezeDetector, WheelVelocityEstimator
 from omniguide_core.sopc.qep import QepUnwrapper, counts_to_wheel_angle, shaft_angle_to_counts
@@ -99,7 +100,8 @@ class BridgeNode(Node):
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.server = None
         if p["tcp_enabled"]:
-            self.server = RegisterServer(self.registers, self.lock, p["tcp_host"], p["tcp_port"])
+            self.server = RegisterServer(self.registers, self.lock, p["tcp_host"], p["tcp_port"],
+                                         allow=ClientAllowList(p["tcp_allow"]))
             self.server.start()
         self.get_logger().info(
             f"bridge ready: {self.params.counts_per_wheel_rev} counts/wheel rev, {self.params.qep_bits}-bit QEP, "
@@ -311,6 +313,7 @@ class BridgeNode(Node):
         values["wheel_slip"] = self.slip_watch.slipping
         if self.server is not None:
             values["tcp_address"] = f"{self.server.address[0]}:{self.server.address[1]}"
+            values["tcp_refused_clients"] = self.server.refused_clients
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

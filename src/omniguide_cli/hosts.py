@@ -312,16 +312,21 @@ class EmulatedHosts:
 def inside_namespace(name: str) -> Iterator[None]:
     """Run the block's calling thread in network namespace ``name``; sockets (and threads) it
     creates stay there after the block, the thread itself comes back."""
-    libc = ctypes.CDLL(None, use_errno=True)
-    with open("/proc/thread-self/ns/net") as home, open(f"/run/netns/{name}") as target:
-        _setns(libc, target.fileno())
+    with open("/proc/thread-self/ns/net") as home:
+        enter_namespace(name)
         try:
             yield
         finally:
-            _setns(libc, home.fileno())
+            _setns(home.fileno())
 
 
-def _setns(libc, fd: int) -> None:
+def enter_namespace(name: str) -> None:
+    """Move the calling thread (only) into network namespace ``name`` for good."""
+    with open(f"/run/netns/{name}") as target:
+        _setns(target.fileno())
+
+
+def _setns(fd: int) -> None:
+    libc = ctypes.CDLL(None, use_errno=True)
     if libc.setns(fd, CLONE_NEWNET) != 0:
-        errno = ctypes.get_errno()
-        raise HostsError(f"setns: {os.strerror(errno)}")
+        raise HostsError(f"setns: {os.strerror(ctypes.get_errno())}")

@@ -202,8 +202,9 @@ BRIDGE = ROBOT | schema("bridge.yaml", {
     "heading_variance_per_metre": 1e-4,
     "heading_variance_per_radian": 1e-3,
     "tcp_enabled": True,
-    "tcp_host": "127.0.0.1",
+    "tcp_host": "127.0.0.1",   # the register socket's bind address: another host reaches it only when asked
     "tcp_port": 0,
+    "tcp_allow": ["127.0.0.1"],   # the clients it serves (addresses or networks); others refused, counted
     "sim_timeout_s": 2.0,
     "time_jump_back_s": 1.0,
     # omniguide_core.platform.wheel_slip.WheelSlipDetector: FAULT_FLAGS.WHEEL_SLIP
