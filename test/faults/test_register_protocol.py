@@ -3,20 +3,28 @@
 Two layers: the frame handler (omniguide_core.sopc.protocol.handle_request) takes 100 000 hypothesis
 inputs and must answer every one with a well-formed 9-byte response carrying a documented code;
 the socket server (omniguide_fpga_bridge.register_server) takes malformed frames, split
-frames, half-open connections and more clients than it admits, and must neither crash nor hang.
+frames, half-open connections and more clients than it admits, and must neither crash nor hang:
+over loopback, and across a link between emulated hosts (the server in one network namespace
+bound to its address, the clients in another; a third is off the allow-list). The link needs
+root: without it those cases fail with the set-up they lack, they are not skipped.
 """
 from __future__ import annotations
 
 import collections
+import concurrent.futures
+import dataclasses
 import socket
 import struct
 import threading
 import time
+from typing import Callable
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from omniguide_cli import hosts
+from omniguide_core.sopc.client_allow_list import ClientAllowList
 from omniguide_core.sopc.protocol import (
     MAGIC,
     OP_READ,
@@ -70,19 +78,65 @@ def test_every_frame_gets_a_documented_answer():
     assert sum(answered.values()) >= FUZZ_FRAMES and answered["OK"] > 0 and len(answered) > 2
 
 
-@pytest.fixture
-def server():
-    registers = RegisterMap()
-    srv = RegisterServer(registers, threading.Lock(), "127.0.0.1", 0, idle_timeout_s=1.0, max_clients=4)
+@dataclasses.dataclass
+class Endpoint:
+    """A running register server and how a client reaches it (from which namespace)."""
+    server: RegisterServer
+    address: tuple[str, int]
+    connect_from: Callable[[], socket.socket]
+
+
+def _start_server(host: str, allow: list[str]) -> RegisterServer:
+    srv = RegisterServer(RegisterMap(), threading.Lock(), host, 0, idle_timeout_s=1.0, max_clients=4,
+                         allow=ClientAllowList(allow))
     srv.start()
-    yield srv
+    return srv
+
+
+@pytest.fixture(scope="module")
+def link(ros_domain):
+    """Three emulated hosts on one switch: the server's, an allowed client's and a stranger's;
+    with a worker thread living in each client namespace to open sockets there."""
+    try:
+        hosts.check_privilege()
+    except hosts.HostsError as exc:
+        pytest.fail(f"set-up: the register protocol across a link needs network namespaces: {exc}")
+    plan = hosts.plan_network(["robot", "infra", "third"], ros_domain)
+    with hosts.EmulatedHosts(plan) as network:
+        workers = {h: concurrent.futures.ThreadPoolExecutor(1, initializer=hosts.enter_namespace,
+                                                            initargs=(plan.namespace(h),)) for h in ("infra", "third")}
+        try:
+            yield network, workers
+        finally:
+            for worker in workers.values():
+                worker.shutdown()
+
+
+def _connector(address: tuple[str, int], worker=None) -> Callable[[], socket.socket]:
+    def connect() -> socket.socket:
+        opened = worker.submit(socket.create_connection, address, 2.0).result() if worker \
+            else socket.create_connection(address, timeout=2.0)
+        opened.settimeout(2.0)
+        return opened
+    return connect
+
+
+@pytest.fixture(params=["loopback", "across_link"])
+def server(request):
+    if request.param == "loopback":
+        srv = _start_server("127.0.0.1", ["127.0.0.1"])
+        yield Endpoint(srv, srv.address, _connector(srv.address))
+    else:
+        network, workers = request.getfixturevalue("link")
+        plan = network.plan
+        with hosts.inside_namespace(plan.namespace("robot")):
+            srv = _start_server(str(plan.address("robot")), [str(plan.address("infra"))])
+        yield Endpoint(srv, srv.address, _connector(srv.address, workers["infra"]))
     srv.stop()
 
 
-def _connect(server) -> socket.socket:
-    conn = socket.create_connection(server.address, timeout=2.0)
-    conn.settimeout(2.0)
-    return conn
+def _connect(server: Endpoint) -> socket.socket:
+    return server.connect_from()
 
 
 def _exchange(conn: socket.socket, frame: bytes) -> bytes:
@@ -96,8 +150,29 @@ def _exchange(conn: socket.socket, frame: bytes) -> bytes:
     return data
 
 
-def test_server_binds_to_loopback_by_default(server):
-    assert server.address[0] == "127.0.0.1"
+def test_server_binds_to_loopback_and_serves_only_it_by_default():
+    srv = RegisterServer(RegisterMap(), threading.Lock())
+    try:
+        assert srv.address[0] == "127.0.0.1"
+        assert srv.allow.admits("127.0.0.1") and not srv.allow.admits("10.213.1.2")
+    finally:
+        srv.server.server_close()   # never started: nothing to shut down
+
+
+def test_a_client_off_the_allow_list_is_refused_at_accept_and_counted(link):
+    network, workers = link
+    plan = network.plan
+    with hosts.inside_namespace(plan.namespace("robot")):
+        srv = _start_server(str(plan.address("robot")), [str(plan.address("infra"))])
+    try:
+        with _connector(srv.address, workers["third"])() as stranger:
+            stranger.sendall(encode_request(Request(OP_READ, 1, 0x00)))
+            assert stranger.recv(16) == b""          # closed without an answer
+        with _connector(srv.address, workers["infra"])() as allowed:
+            assert decode_response(_exchange(allowed, encode_request(Request(OP_READ, 2, 0x00)))).status == ErrorCode.OK
+        assert srv.refused_clients == 1
+    finally:
+        srv.stop()
 
 
 def test_reads_writes_and_refusals_over_tcp(server):
