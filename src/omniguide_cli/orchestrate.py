@@ -355,6 +355,30 @@ def close_hosts(network: EmulatedHosts | None) -> dict | None:
         network.remove()
 
 
+def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: bool, mode, restart_policy: str,
+                          view, executor, hosts: Sequence[str]) -> tuple[dict, list[Path]]:
+    """The same run by ``omniguide scenario run`` in a process of its own. Fast DDS lists the
+    network interfaces once per process, at its first participant: one made before in this
+    process (rclpy is imported) would leave the start gate blind to the hosts' network."""
+    if view is not None:
+        raise HostsError("--view serves the graph from this host's loopback, which --hosts leaves; run without --view")
+    command = [sys.executable, "-m", "omniguide_cli", "scenario", "run", str(scenario_ref), "--out", str(out),
+               "--mode", mode or "lockstep", "--restart-policy", restart_policy, "--hosts", *hosts]
+    command += [f"--set={item}" for item in overrides] + (["--no-bag"] if not record_bag else [])
+    command += ["--executor", executor] if executor else []
+    child = subprocess.Popen(command, env=dict(os.environ))
+    try:
+        code = child.wait()
+    except BaseException:
+        child.send_signal(signal.SIGINT)   # it stops its graph, finalizes the bag, removes its hosts
+        child.wait()
+        raise
+    if code != 0:
+        raise GraphError(f"the run on emulated hosts exited {code}; logs in {out / 'logs'}")
+    metrics = json.loads((out / "metrics.json").read_text())
+    return metrics, sorted(out.glob("*.png"))
+
+
 def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
                        mode: str | None = None, restart_policy: str = "stop",
                        view: tuple[str, int] | None = None, executor: str | None = None,
@@ -364,6 +388,9 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     ``executor``: the nodes' rclpy executor (omniguide_ros.runtime.EXECUTORS), else OMNIGUIDE_EXECUTOR's.
     ``hosts``: the nodes placed on emulated hosts, as ``--hosts`` spells it (omniguide_cli.hosts);
     None runs them all here."""
+    if hosts is not None and "rclpy" in sys.modules:
+        return _run_in_fresh_process(scenario_ref, out, overrides, record_bag, mode, restart_policy, view,
+                                     executor, hosts)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_ref, list(overrides))
     mode = mode or getattr(scenario, "mode", None) or "lockstep"

@@ -1,0 +1,149 @@
+"""The graph across emulated hosts (omniguide_cli.hosts): network namespaces on a switch of the
+run's own, DDS discovering over it. Needs root; without it every test here FAILS saying so (a
+set-up failure, not a skip), except the one that checks the refusal itself.
+
+a: a lockstep run on dead reckoning split over robot and infra gives the one-host run's metrics
+   exactly, and its topics really crossed the link; no namespace of the run is left after it.
+b: the bridge's register socket bound to the robot's address serves a client on infra and
+   refuses one from a third host, counted on the bridge's /diagnostics.
+c: without the privilege, ``scenario run --hosts`` refuses in one line, exit 2, and makes nothing.
+
+Measured numbers are printed (pytest -s) with the prefix "[hosts]".
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import graph_helpers as gh  # noqa: E402
+
+from omniguide_cli import hosts  # noqa: E402
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+RUN = ("controller.feedback=odom", "duration_s=8", "transient_s=2")
+RUN_TIMEOUT_S = 900.0
+# The recorder is on infra and the loop on robot: every loop topic of 8 s at 100 Hz crosses the
+# link (the one-host run's bag of this run is about 2 MB); far less means they did not.
+MIN_LINK_BYTES = 1_000_000
+IDENT = 0x4F4D4E49
+WATCHDOG_TIMEOUT_MS = 0x38
+
+
+def report(line: str) -> None:
+    print(f"[hosts] {line}", flush=True)
+
+
+@pytest.fixture(scope="module")
+def privileged():
+    try:
+        hosts.check_privilege()
+    except hosts.HostsError as exc:
+        pytest.fail(f"set-up: this machine does not let the tests make emulated hosts: {exc}")
+
+
+@pytest.fixture(scope="module")
+def graph_domain(ros_domain):
+    with gh.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
+        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
+        patch.setenv("ROS_DOMAIN_ID", str(domain))
+        patch.setenv("MPLBACKEND", "Agg")
+        yield domain
+
+
+def own_namespaces() -> list[str]:
+    tag = f"{hosts.NAMESPACE_PREFIX}{os.getpid()}-"
+    return [n for n in hosts.namespace_names() if n.startswith(tag)]
+
+
+# ----------------------------------------------------------------------------------------- a
+def test_a_two_hosts_give_the_one_host_metrics(privileged, graph_domain, tmp_path):
+    one = gh.run_graph("experiment_line", tmp_path / "one", list(RUN), timeout_s=RUN_TIMEOUT_S)
+    two = gh.run_graph("experiment_line", tmp_path / "two", list(RUN), timeout_s=RUN_TIMEOUT_S,
+                       hosts=["robot,infra"])
+    link = two["hosts"]["link_bytes"]
+    report(f"a experiment_line odom 8 s: mean_cm {one['tracking']['mean_cm']!r} one host / "
+           f"{two['tracking']['mean_cm']!r} two hosts; wall {one['run']['wall_s']:.1f} / {two['run']['wall_s']:.1f} s; "
+           f"robot sent {link['robot']['tx_bytes']} B, infra sent {link['infra']['tx_bytes']} B over the link")
+    assert "hosts" not in one
+    assert two["hosts"]["hosts"]["robot"]["placed"] == ["simulator", "bridge", "controller"]
+    assert two["hosts"]["hosts"]["infra"]["placed"][-1] == "recorder"
+    assert link["robot"]["tx_bytes"] > MIN_LINK_BYTES and link["infra"]["rx_bytes"] > MIN_LINK_BYTES
+    assert two["tracking"]["n_samples"] == one["tracking"]["n_samples"] > 0
+    assert two["control"]["missed_periods"] == 0
+    for section in ("tracking", "control", "localization"):
+        assert two.get(section) == one.get(section), section
+    codes = json.loads((tmp_path / "two" / "exit_codes.json").read_text())["exit_codes"]
+    assert all(code == 0 for code in codes.values()), codes
+    assert own_namespaces() == []
+
+
+# ----------------------------------------------------------------------------------------- b
+def test_b_register_socket_serves_the_allowed_host_and_counts_the_refused_one(privileged, graph_domain, tmp_path,
+                                                                                ros_env):
+    plan = hosts.plan_network(["robot", "infra", "third"], graph_domain)
+    robot, infra = str(plan.address("robot")), str(plan.address("infra"))
+    params = gh.config_params_file(tmp_path / "bridge.yaml", "bridge",
+                                   {"tcp_host": robot, "tcp_allow": [infra], "use_sim_time": False})
+    env = dict(ros_env, ROS_DOMAIN_ID=str(graph_domain), **hosts.NETWORK_DDS_ENV)
+    with hosts.EmulatedHosts(plan) as network:
+        exe = gh.orchestrate.find_executable("omniguide_fpga_bridge", "bridge")
+        log_path = tmp_path / "bridge.log"
+        with open(log_path, "wb") as log:
+            bridge = subprocess.Popen(network.command("robot", [str(exe), "--ros-args", "--params-file", str(params)]),
+                                      env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            address = gh.wait_for(lambda: gh.register_socket_from_log(log_path.read_text(errors="replace")),
+                                  60.0, "the bridge's register socket in its log")
+            assert address[0] == robot
+            with hosts.inside_namespace(plan.namespace("infra")):
+                client = gh.RegisterClient(address)
+            with client:
+                assert client.read(0x00).value == IDENT
+                assert client.write(WATCHDOG_TIMEOUT_MS, 250).value == 250
+                assert client.read(WATCHDOG_TIMEOUT_MS).value == 250
+            with hosts.inside_namespace(plan.namespace("third")):
+                stranger = gh.RegisterClient(address)
+            with stranger:
+                assert stranger.send_raw(b"OG\x01\x01\x00\x00\x00\x00") == b""   # closed, unanswered
+            refused = diagnostics_from(network, "infra", env)
+            report(f"b register socket {address[0]}:{address[1]} on robot: infra read and wrote, third refused; "
+                   f"bridge /diagnostics tcp_refused_clients {refused}")
+            assert refused == "1"
+        finally:
+            bridge.send_signal(2)
+            bridge.wait(timeout=15)
+    assert bridge.returncode == 0, log_path.read_text(errors="replace")[-2000:]
+
+
+def diagnostics_from(network: hosts.EmulatedHosts, host: str, env: dict[str, str]) -> str:
+    """tcp_refused_clients of the bridge's /diagnostics, heard on ``host`` by a process of its own
+    (Fast DDS takes a process's network interfaces once, at its first participant: this one has
+    had participants in its own namespace already)."""
+    done = subprocess.run(network.command(host, [sys.executable, "-m", "omniguide_cli", "topic", "echo", "/diagnostics",
+                                                 "--once"]), env=env, capture_output=True, text=True, timeout=120)
+    match = re.search(r"key: tcp_refused_clients\s+value: '(\d+)'", done.stdout)
+    assert match, f"no tcp_refused_clients on /diagnostics (exit {done.returncode}): {done.stdout[-1500:]}{done.stderr[-500:]}"
+    return match.group(1)
+
+
+# ----------------------------------------------------------------------------------------- c
+def test_c_without_the_privilege_hosts_are_refused_in_one_line(tmp_path, ros_env):
+    before = set(hosts.namespace_names())
+    began = time.monotonic()
+    # root without any capability: what an unprivileged CI runner is
+    done = subprocess.run(["setpriv", "--bounding-set", "-all", "--inh-caps", "-all", sys.executable, "-m",
+                           "omniguide_cli", "scenario", "run", "experiment_line", "--out", str(tmp_path / "run"),
+                           "--hosts", "robot,infra"], env=ros_env, capture_output=True, text=True, timeout=120)
+    report(f"c without CAP_SYS_ADMIN: exit {done.returncode} after {time.monotonic() - began:.1f} s: {done.stderr.strip()}")
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "need root (CAP_SYS_ADMIN and CAP_NET_ADMIN)" in done.stderr
+    assert set(hosts.namespace_names()) == before
