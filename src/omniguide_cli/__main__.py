@@ -49,7 +49,7 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
     metrics, files = run_graph_scenario(args.scenario, Path(args.out), overrides=args.set or [],
                                         record_bag=not args.no_bag, restart_policy=args.restart_policy,
                                         view=_view(args), mode=args.mode, executor=args.executor,
-                                        hosts=args.hosts)
+                                        hosts=args.hosts, first_dds_use=True)
     print_summary(metrics, files, Path(args.out))
     return 0
 

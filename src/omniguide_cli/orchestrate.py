@@ -359,7 +359,7 @@ def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: b
                           view, executor, hosts: Sequence[str]) -> tuple[dict, list[Path]]:
     """The same run by ``omniguide scenario run`` in a process of its own. Fast DDS lists the
     network interfaces once per process, at its first participant: one made before in this
-    process (rclpy is imported) would leave the start gate blind to the hosts' network."""
+    process would leave the start gate blind to the hosts' network."""
     if view is not None:
         raise HostsError("--view serves the graph from this host's loopback, which --hosts leaves; run without --view")
     command = [sys.executable, "-m", "omniguide_cli", "scenario", "run", str(scenario_ref), "--out", str(out),
@@ -382,13 +382,14 @@ def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: b
 def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
                        mode: str | None = None, restart_policy: str = "stop",
                        view: tuple[str, int] | None = None, executor: str | None = None,
-                       hosts: Sequence[str] | None = None) -> tuple[dict, list[Path]]:
+                       hosts: Sequence[str] | None = None, first_dds_use: bool = False) -> tuple[dict, list[Path]]:
     """Run the node graph on a scenario; write out/metrics.json, pictures, logs and out/bag.
     ``view``: (host, port) of a live Foxglove view (omniguide_cli.view) served beside the run.
     ``executor``: the nodes' rclpy executor (omniguide_ros.runtime.EXECUTORS), else OMNIGUIDE_EXECUTOR's.
     ``hosts``: the nodes placed on emulated hosts, as ``--hosts`` spells it (omniguide_cli.hosts);
-    None runs them all here."""
-    if hosts is not None and "rclpy" in sys.modules:
+    None runs them all here. ``first_dds_use``: no DDS participant has been made in this process
+    yet (the CLI's case); else a run on hosts is made in a fresh process (_run_in_fresh_process)."""
+    if hosts is not None and not first_dds_use:
         return _run_in_fresh_process(scenario_ref, out, overrides, record_bag, mode, restart_policy, view,
                                      executor, hosts)
     out.mkdir(parents=True, exist_ok=True)
