@@ -7,6 +7,8 @@ a: a lockstep run on dead reckoning split over robot and infra gives the one-hos
 b: the bridge's register socket bound to the robot's address serves a client on infra and
    refuses one from a third host, counted on the bridge's /diagnostics.
 c: without the privilege, ``scenario run --hosts`` refuses in one line, exit 2, and makes nothing.
+d: SIGINT mid-run: exit 130, every node exits 0, the run's namespaces are gone.
+e: a run removes the namespaces of a dead run of its own prefix, and nothing else.
 
 Measured numbers are printed (pytest -s) with the prefix "[hosts]".
 """
@@ -147,3 +149,47 @@ def test_c_without_the_privilege_hosts_are_refused_in_one_line(tmp_path, ros_env
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "need root (CAP_SYS_ADMIN and CAP_NET_ADMIN)" in done.stderr
     assert set(hosts.namespace_names()) == before
+
+
+# ----------------------------------------------------------------------------------------- d
+def test_d_sigint_stops_the_graph_and_removes_the_hosts(privileged, graph_domain, tmp_path, ros_env):
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "omniguide_cli", "scenario", "run", "experiment_line", "--out", str(out),
+                            "--set", "controller.feedback=odom", "--set", "duration_s=60", "--hosts", "robot,infra"],
+                           env=dict(ros_env, OMNIGUIDE_DOMAIN_ID=str(graph_domain)),
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    for line in run.stdout:
+        lines.append(line)
+        if "graph up" in line:
+            break
+    namespaces = hosts.plan_network(["robot", "infra"], graph_domain, pid=run.pid).namespaces()
+    assert set(namespaces) <= set(hosts.namespace_names()), "".join(lines)
+    time.sleep(2.0)
+    run.send_signal(2)
+    tail = run.communicate(timeout=120)[0]
+    codes = json.loads((out / "exit_codes.json").read_text())["exit_codes"]
+    report(f"d SIGINT: exit {run.returncode}, nodes {codes}")
+    assert run.returncode == 130, "".join(lines) + tail
+    assert all(code == 0 for code in codes.values()), codes
+    assert not set(namespaces) & set(hosts.namespace_names())
+
+
+# ----------------------------------------------------------------------------------------- e
+def test_e_a_dead_runs_namespaces_are_removed_and_no_one_elses(privileged, graph_domain):
+    gone = subprocess.Popen(["true"])
+    gone.wait()   # its pid is free now (reused within this test: not in practice)
+    stale = f"{hosts.NAMESPACE_PREFIX}{gone.pid}-{graph_domain}-robot"
+    foreign = f"someone-{os.getpid()}-robot"
+    hosts.ip("netns", "add", stale)
+    hosts.ip("netns", "add", foreign)
+    try:
+        with hosts.EmulatedHosts(hosts.plan_network(["robot"], graph_domain)) as network:
+            assert network.plan.namespace("robot") in hosts.namespace_names()
+            assert stale not in hosts.namespace_names()
+        assert foreign in hosts.namespace_names()
+        assert not set(network.plan.namespaces()) & set(hosts.namespace_names())
+    finally:
+        for name in (stale, foreign):
+            if name in hosts.namespace_names():
+                hosts.ip("netns", "del", name)
