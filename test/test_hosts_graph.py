@@ -52,15 +52,6 @@ def privileged():
         pytest.fail(f"set-up: this machine does not let the tests make emulated hosts: {exc}")
 
 
-@pytest.fixture(scope="module")
-def graph_domain(ros_domain):
-    with gh.quiet_domain(ros_domain) as domain, pytest.MonkeyPatch.context() as patch:
-        patch.setenv("OMNIGUIDE_DOMAIN_ID", str(domain))
-        patch.setenv("ROS_DOMAIN_ID", str(domain))
-        patch.setenv("MPLBACKEND", "Agg")
-        yield domain
-
-
 def own_namespaces() -> list[str]:
     tag = f"{hosts.NAMESPACE_PREFIX}{os.getpid()}-"
     return [n for n in hosts.namespace_names() if n.startswith(tag)]
