@@ -182,6 +182,8 @@ def _write_outputs(record: RunRecord, sc: dict, run: dict, out: Path,
     true_params = scenario.robot_params_true(nominal)
     scenario_info = describe(scenario, nominal)
     metrics, warnings = run_metrics(record, scenario_info, run, initialization)
+    if run.get("hosts"):
+        metrics["hosts"] = run["hosts"]   # where the nodes ran, and what crossed the network
     if recording is not None:
         warnings += honest_counts(metrics, recording)
     if warnings:
