@@ -14,7 +14,7 @@ only (b) carries the floor's drift, and reports (a) (``vs_feedback_mean_cm``) be
 * Calibration (Table 3.2: mean 8.874 cm, std 4.223 cm): ``experiment_line`` on ``plant.profile =
   thesis_hall``, seeds 1..10 (each seed a robot: its wheels, motors and mountings drawn from the
   profile's spreads). Passes when the seed-mean of the mean and of the std are each within +-20 %.
-  The free parameters and how they were fitted: the comment above :data:`GEOMETRY_MID_RANGE`, ``--fit``.
+  The free parameters and how they were fitted: the comment above :func:`candidate_overrides`, ``--fit``.
 * Prediction (Table 3.3: 9.248 / 5.086 cm): ``experiment_via_points`` the same way, NOT refitted.
 * Static fixes (Fig. 2.9: 21.9 / 26.3 / 28.4 cm at its three positions): the thesis's pipeline
   (per-reader calibration (2.2)-(2.3) at the site, 20 readings per reader averaged (2.9), ranges
@@ -36,6 +36,8 @@ from omniguide_core.evaluation.metrics import tracking_metrics
 from omniguide_core.evaluation.plant_loop import simulate_on_plant
 from omniguide_core.localization.radio import RssiEmulator, fit_log_distance
 from omniguide_core.localization.radio_environment import RADIO_PROFILES
+from omniguide_core.platform.realism import PLANT_PROFILES, THESIS_HALL_GEOMETRY_SCALE
+from omniguide_core.platform.realism import THESIS_HALL_GEOMETRY_MID_RANGE as GEOMETRY_MID_RANGE
 from omniguide_core.scenario.files import load_scenario
 
 PROFILE = "thesis_hall"
@@ -53,11 +55,9 @@ STATIC_SWEEP_SEEDS = tuple(range(1, 21))
 #   an along-track scale error: its error grows with distance, std/mean about 0.48 on the line;
 # * GEOMETRY_SCALE: one factor on the spreads that turn the robot (UMBmark's systematic errors:
 #   radius_spread, mount_angle_spread, mount_radius_spread, axle_yaw_spread) from their mid-range
-#   values (GEOMETRY_MID_RANGE): a heading drift whose lateral error grows faster, std/mean ~0.62.
+#   values (platform.realism.THESIS_HALL_GEOMETRY_MID_RANGE): a heading drift whose lateral error grows faster, std/mean ~0.62.
 # Table 3.2's std/mean (0.476) needs both. ``--fit B,S [B,S ...]`` evaluates candidate points on
 # the calibration seeds and prints the seed-means; the points tried are in docs/RESULTS.md.
-GEOMETRY_MID_RANGE = {"radius_spread": 0.003, "mount_angle_spread": 0.004, "mount_radius_spread": 0.001,
-                      "axle_yaw_spread": 0.005}
 
 
 def candidate_overrides(radius_bias: float, geometry_scale: float) -> tuple[str, ...]:
@@ -182,12 +182,11 @@ def main() -> None:
         sweep_table[f"{db:g}"] = {key: common.percentiles([t["errors_cm"][key] for t in rows
                                                            if t["errors_cm"][key] is not None], digits=1)
                                   for key in (rows[0]["errors_cm"] if rows else {})}
-    from omniguide_core.platform.realism import PLANT_PROFILES
     profile = PLANT_PROFILES[PROFILE]
     results = {"profile": PROFILE, "seeds": list(seeds), "tolerance": TOLERANCE,
                "runs_done": len(trials), "runs_planned": len(jobs),
                "free_parameters": {"radius_bias": profile.radius_bias,
-                                   "geometry_scale": round(profile.radius_spread / GEOMETRY_MID_RANGE["radius_spread"], 4),
+                                   "geometry_scale": THESIS_HALL_GEOMETRY_SCALE,
                                    **{k: getattr(profile, k) for k in GEOMETRY_MID_RANGE}},
                "experiments": experiments, "static": static_table, "static_sweep": sweep_table,
                "static_shadowing_db": STATIC_SHADOWING_DB,

@@ -322,6 +322,11 @@ def _hold_signals() -> dict[int, Any]:
     return {sig: signal.signal(sig, _stopping_already) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
+def _refuse_view_on_hosts(view) -> None:
+    if view is not None:
+        raise HostsError("--view serves the graph from this host's loopback, which --hosts leaves; run without --view")
+
+
 def run_hosts(hosts: Sequence[str] | None, view, nodes: list[str], env: dict[str, str],
               domain_lock) -> EmulatedHosts | None:
     """The run's emulated hosts, created, with ``env`` set to discover across them; None on one host.
@@ -329,8 +334,7 @@ def run_hosts(hosts: Sequence[str] | None, view, nodes: list[str], env: dict[str
     if hosts is None:
         return None
     try:
-        if view is not None:
-            raise HostsError("--view serves the graph from this host's loopback, which --hosts leaves; run without --view")
+        _refuse_view_on_hosts(view)
         network = open_hosts(hosts, list(NODE_EXECUTABLES), nodes, int(env["ROS_DOMAIN_ID"]))
     except BaseException:
         if domain_lock is not None:
@@ -360,8 +364,7 @@ def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: b
     """The same run by ``omniguide scenario run`` in a process of its own. Fast DDS lists the
     network interfaces once per process, at its first participant: one made before in this
     process would leave the start gate blind to the hosts' network."""
-    if view is not None:
-        raise HostsError("--view serves the graph from this host's loopback, which --hosts leaves; run without --view")
+    _refuse_view_on_hosts(view)
     command = [sys.executable, "-m", "omniguide_cli", "scenario", "run", str(scenario_ref), "--out", str(out),
                "--mode", mode or "lockstep", "--restart-policy", restart_policy, "--hosts", *hosts]
     command += [f"--set={item}" for item in overrides] + (["--no-bag"] if not record_bag else [])

@@ -21,6 +21,7 @@ from typing import Any, Callable, Mapping
 from omniguide_core.localization.ekf_config import PoseFilterConfig
 from omniguide_core.localization.radio import SENSITIVITY_DBM
 from omniguide_core.platform.imperfections import (
+    PER_WHEEL_PARAMETERS,
     RELATIVE_ERROR_PARAMETERS,
     WHEEL_COUNT,
     check_relative_errors,
@@ -189,8 +190,6 @@ ROBOT = schema("robot.yaml", dataclasses.asdict(RobotParams()),
 KNOWN_TO_EVERY_NODE = frozenset(ROBOT.defaults)
 
 _IDEAL_PLATFORM = imperfection_parameters(None)
-_PER_WHEEL_IMPERFECTIONS = tuple(name for name, value in _IDEAL_PLATFORM.items()
-                                 if isinstance(value, list) and name != "friction_patches")
 
 SIMULATOR = ROBOT | schema("simulator.yaml", {
     "initial_pose": [0.0, 0.0, 0.0],
@@ -216,7 +215,7 @@ SIMULATOR = ROBOT | schema("simulator.yaml", {
    non_negative=("floor_mu", "brake_torque_nm", "duration_s", "start_delay_s", "recorder_max_lag_s",
                  "motor_coulomb_nm", "rolling_resistance", "roller_friction", "com_height_m", "driver_dead_zone_v"),
    choices={"mode": ("lockstep", "realtime")},
-   lengths={"initial_pose": 3, **{name: WHEEL_COUNT for name in _PER_WHEEL_IMPERFECTIONS}},
+   lengths={"initial_pose": 3, **{name: WHEEL_COUNT for name in PER_WHEEL_PARAMETERS}},
    checks={"friction_patches": friction_patches_from_flat,
            **{name: check_relative_errors for name in RELATIVE_ERROR_PARAMETERS}})
 

@@ -167,11 +167,12 @@ class RadioRealism:
         """(the emulator's own per-reading shadowing std, the environment) for a site of ``readers``
         readers and a run's ``seed``. Ideal: (shadowing_db, None), today's emulator. With a
         correlation distance the shadowing moves from the per-reading draw into the fields."""
-        if self.is_ideal:
-            return float(shadowing_db), None
-        bias = self.reader_bias_db * np.random.default_rng([seed, FIELD_STREAM, BIAS_SUBSTREAM]).standard_normal(readers)
         return radio_channel_of(shadowing_db, readers, seed, self.shadowing_correlation_m, self.fast_fading_db,
-                                bias, self.features)
+                                self.reader_biases(readers, seed), self.features)
+
+    def reader_biases(self, readers: int, seed: int) -> np.ndarray:
+        """Each reader's offset [dB] at the site of a run's ``seed`` (zeros when the profile has none)."""
+        return self.reader_bias_db * np.random.default_rng([seed, FIELD_STREAM, BIAS_SUBSTREAM]).standard_normal(readers)
 
 
 def radio_channel_of(shadowing_db: float, readers: int, seed: int, correlation_m: float = 0.0,

@@ -258,6 +258,7 @@ _PER_WHEEL_PARAMETERS = {
     "motor_coulomb_nm": "coulomb_nm", "wheel_mount_angle_error": "mount_angle_error",
     "wheel_mount_radius_error": "mount_radius_error", "wheel_axle_yaw_error": "axle_yaw_error",
 }
+PER_WHEEL_PARAMETERS = tuple(_PER_WHEEL_PARAMETERS)
 _SCALAR_PARAMETERS = {"rolling_resistance": "rolling_resistance", "roller_friction": "roller_friction",
                       "driver_dead_zone_v": "dead_zone_v"}
 RELATIVE_ERROR_PARAMETERS = ("wheel_radius_error", "motor_gain_error", "motor_viscous_error")

@@ -50,7 +50,7 @@ from omniguide_core.platform.imperfections import (
 from omniguide_core.platform.kinematics import rotation, wheel_matrix_body, wrap_angle
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.robot_description import PlatformDescription, description_for
-from omniguide_core.platform.wheel_traction import implicit_wheel_step, implicit_wheel_step_per_wheel
+from omniguide_core.platform.wheel_traction import implicit_wheel_step_per_wheel
 
 GRAVITY = 9.81                     # [m/s^2]
 WHEEL_COUNT = 4
@@ -155,8 +155,9 @@ class PyBulletPlant:
         if imperfections is not None and not isinstance(imperfections, PlantImperfections):
             raise PlantInputError(f"'imperfections' must be PlantImperfections, got {type(imperfections).__name__}")
         self._imperfections = imperfections
+        # built once: the wheel step runs every physics step, and building it costs ~20 us
+        self._drive = WheelDrive.of(params_true, imperfections or PlantImperfections())
         if imperfections is not None:
-            self._drive = WheelDrive.of(params_true, imperfections)
             self._geometry = wheel_geometry(params_true, imperfections)
             self._Q = self._geometry.drive
             self._load_model = None if imperfections.com_height is None else \
@@ -324,8 +325,8 @@ class PyBulletPlant:
         to_world = rotation(self._euler(orientation)[2])
         twist = to_world.T @ np.array([linear[0], linear[1], angular[2]])     # (3.28)
         contact_speed = self._Q @ twist            # (3.9): r omega_i when rolling without slip
-        self._omega, self._traction = implicit_wheel_step(
-            self._omega, contact_speed, voltages, self._params, self._dt, self._slip_stiffness,
+        self._omega, self._traction = implicit_wheel_step_per_wheel(
+            self._omega, contact_speed, voltages, self._drive, self._dt, self._slip_stiffness,
             self._wheel_mu * self._normal_loads, self._brake if self._brake_applied else 0.0)
         self._slip = self._params.wheel_radius * self._omega - contact_speed
         self._ground_force = self._Q.T @ self._traction                     # (3.8)

@@ -132,14 +132,15 @@ class PlantRealism:
 
 
 # Calibrated on Table 3.2 (issue 14, point 4; benchmarks/realism.py): radius_bias and one scale
-# (0.47) on the geometric spreads' mid-range values (radius 0.003, mount angle 0.004, mount radius
-# 0.001, axle yaw 0.005) are the two free parameters; the rest are the table's mid-range values.
+# on the geometric spreads' mid-range values are the two free parameters; the rest are the
+# table's mid-range values.
+THESIS_HALL_GEOMETRY_MID_RANGE = MappingProxyType({"radius_spread": 0.003, "mount_angle_spread": 0.004,
+                                                   "mount_radius_spread": 0.001, "axle_yaw_spread": 0.005})
 THESIS_HALL_GEOMETRY_SCALE = 0.47
 THESIS_HALL = PlantRealism(
-    radius_spread=0.003 * THESIS_HALL_GEOMETRY_SCALE, radius_bias=-0.007, gain_spread=0.03, friction_spread=0.10,
-    motor_coulomb_nm=0.02, mount_angle_spread=0.004 * THESIS_HALL_GEOMETRY_SCALE,
-    mount_radius_spread=0.001 * THESIS_HALL_GEOMETRY_SCALE, axle_yaw_spread=0.005 * THESIS_HALL_GEOMETRY_SCALE,
-    rolling_resistance=0.005, roller_friction=0.005, com_height_m=0.4, dead_zone_v=0.2)
+    radius_bias=-0.007, gain_spread=0.03, friction_spread=0.10, motor_coulomb_nm=0.02, rolling_resistance=0.005,
+    roller_friction=0.005, com_height_m=0.4, dead_zone_v=0.2,
+    **{key: value * THESIS_HALL_GEOMETRY_SCALE for key, value in THESIS_HALL_GEOMETRY_MID_RANGE.items()})
 """The thesis's hall: two parameters fitted to Table 3.2 (dead reckoning on the line, seeds 1-10),
 the others mid-range values of the module docstring's table; see docs/RESULTS.md, realism."""
 

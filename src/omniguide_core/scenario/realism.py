@@ -236,8 +236,8 @@ def zigbee_emulator_parameters(scenario) -> dict[str, Any]:
     """The zigbee emulator node's radio-floor parameters: with its ``shadowing_db`` and ``seed``
     (the scenario's) they rebuild :func:`radio_channel`'s environment (``radio_channel_of``)."""
     realism = _radio_realism(scenario.zigbee)
-    _, environment = radio_channel(scenario)
-    bias = [0.0] if environment is None else [float(b) for b in environment.bias_db]
+    bias = [0.0] if realism.is_ideal else \
+        [float(b) for b in realism.reader_biases(len(scenario.zigbee.readers), scenario.seed)]
     return {"shadowing_correlation_m": float(realism.shadowing_correlation_m),
             "fast_fading_db": float(realism.fast_fading_db), "reader_bias_db": bias}
 
