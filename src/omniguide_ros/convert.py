@@ -110,10 +110,15 @@ def clock_now_s(node) -> float:
 
 def check_stamp(stamp_s: float, now_s: float, max_lead_s: float = MAX_STAMP_LEAD_S) -> float:
     """``stamp_s``, unless it is negative (no time of a graph whose clock starts at 0) or more than
-    ``max_lead_s`` ahead of ``now_s`` (the receiving node's clock): RejectedMessage then."""
+    ``max_lead_s`` ahead of ``now_s`` (the receiving node's clock): RejectedMessage then.
+
+    A clock still at 0 has not started (no /clock yet: rclpy reads 0 until the first one), and
+    nothing can be judged ahead of it. A node whose /clock subscription matched after its inputs'
+    (an EKF joining a running graph, discovery late on a loaded machine) would otherwise refuse
+    every message beyond 1 s until its first /clock: CI saw an EKF lose 0.4 s of wheel states so."""
     if stamp_s < 0.0:
         raise RejectedMessage(f"negative stamp {stamp_s:.9g} s")
-    if stamp_s > now_s + max_lead_s:
+    if now_s > 0.0 and stamp_s > now_s + max_lead_s:
         raise RejectedMessage(f"stamp {stamp_s:.9g} s is {stamp_s - now_s:.6g} s ahead of the clock "
                               f"(at most {max_lead_s:g} s)")
     return stamp_s

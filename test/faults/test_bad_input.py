@@ -11,7 +11,7 @@ must be finite. Fixed-size arrays (the float64[36] covariances) cannot have a wr
 refuses them on assignment) and builtin_interfaces/Time holds integers only, so neither is sent.
 
 What a bad stamp is, per node: a message stamped more than MAX_STAMP_LEAD_S (1 s) ahead of the
-node's clock (sim time from /clock) is refused: the nodes only move forward in time, so one such
+node's clock (sim time from /clock) is refused (once that clock has started: at 0 it has not, and nothing is ahead of it): the nodes only move forward in time, so one such
 stamp accepted would make every later message look late (the bridge, the EKF, the controller and
 the emulator stopped answering altogether). An event executed at its stamp (an initial pose) may
 be MAX_SCHEDULE_LEAD_S (60 s) ahead. A negative stamp is no time of a graph that starts at 0. A
@@ -891,6 +891,8 @@ def test_the_shared_checks_refuse_what_the_batteries_send():
         with pytest.raises(RejectedMessage):
             check_stamp(stamp_s, now)
     assert check_stamp(60.0, 1.0, MAX_SCHEDULE_LEAD_S) == 60.0
+    # a clock at 0 has not started (no /clock yet): nothing is ahead of it
+    assert check_stamp(5.0 + FUTURE_S, 0.0) == 5.0 + FUTURE_S
     for _, values in BAD_ARRAYS:
         with pytest.raises(RejectedMessage):
             bounded_vector(values, 4, "wheels")
