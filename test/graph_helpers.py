@@ -86,12 +86,12 @@ def wall_clock_bound(seconds: float, what: str) -> Iterator[None]:
 # ------------------------------------------------------------------------------------------
 
 def run_graph(scenario: str, out: Path, overrides: list[str] = (), timeout_s: float = 900.0,
-              record_bag: bool = True, hosts: list[str] | None = None) -> dict:
+              record_bag: bool = True, hosts: list[str] | None = None, link_faults: list[str] = ()) -> dict:
     """metrics of run_graph_scenario(scenario, out, overrides) (on emulated ``hosts``, as --hosts
-    spells them); GraphTimeout after ``timeout_s``."""
+    spells them, with ``link_faults`` as --link-down does); GraphTimeout after ``timeout_s``."""
     with wall_clock_bound(timeout_s, f"graph run of {scenario} {list(overrides)}"):
         metrics, _ = orchestrate.run_graph_scenario(scenario, out, list(overrides), record_bag=record_bag,
-                                                    hosts=hosts)
+                                                    hosts=hosts, link_faults=list(link_faults))
     return metrics
 
 

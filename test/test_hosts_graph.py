@@ -9,6 +9,12 @@ b: the bridge's register socket bound to the robot's address serves a client on 
 c: without the privilege, ``scenario run --hosts`` refuses in one line, exit 2, and makes nothing.
 d: SIGINT mid-run: exit 130, every node exits 0, the run's namespaces are gone.
 e: a run removes the namespaces of a dead run of its own prefix, and nothing else.
+f: the robot's cable pulled for 1 s, 5 s and 30 s (--link-down) during a fused lockstep tour, the
+   recorder on the robot: the loop there keeps running on odometry, the controller's feedback
+   timeout and the bridge's watchdog stop the robot as for a dead EKF, the EKF is back to "ok"
+   and its error bounded once the link returns, nothing NaN is recorded, and the bag's stamp gaps
+   say what the outage cost (none for outages DDS's reliable history covers, the EKF's estimates
+   for the 30 s one, past the 20 s participant lease).
 
 Measured numbers are printed (pytest -s) with the prefix "[hosts]".
 """
@@ -184,3 +190,109 @@ def test_e_a_dead_runs_namespaces_are_removed_and_no_one_elses(privileged, graph
         for name in (stale, foreign):
             if name in hosts.namespace_names():
                 hosts.ip("netns", "del", name)
+
+
+# ----------------------------------------------------------------------------------------- f
+LINK_PLACEMENT = ["robot:simulator,bridge,controller,recorder", "infra:zigbee_emulator,localizer,ekf"]
+# After the ZigBee initialization (48.5 s of sim) the tour runs; each outage starts at a sim time.
+LINK_FAULTS = ["robot@52:1", "robot@58:5", "robot@66:30"]
+LINK_RUN = ("duration_s=80",)
+PERIOD_S = 0.01
+HISTORY_S = 10.0                 # the loop topics' reliable depth (omniguide_ros.qos, 1000) at 100 Hz
+STOPPED_M_S = 0.01               # test_node_deaths': below 1 cm/s is stopped
+STOP_WITHIN_S = 2.0              # sim s from the cable pulled to < 1 cm/s: 0.44 s measured (5 s outage)
+# The estimate 2-10 s after the link returns, against the truth: 8.9, 4.3, 9.1 cm measured
+# (museum_tour, 2026-12-20); the fused tour's own level is 6-9 cm.
+RECOVERED_ERROR_MAX_M = 0.25
+EKF_OK_WITHIN_S = 5.0            # sim s from the link back to the EKF's "ok": 0.3 s measured (30 s outage)
+
+
+def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph_domain, tmp_path):
+    out = tmp_path / "run"
+    metrics = gh.run_graph("museum_tour", out, list(LINK_RUN), timeout_s=RUN_TIMEOUT_S, hosts=LINK_PLACEMENT,
+                           link_faults=LINK_FAULTS)
+    faults = metrics["hosts"]["link_faults"]
+    codes = json.loads((out / "exit_codes.json").read_text())["exit_codes"]
+    bag = read_link_bag(out / "bag")
+    gaps = metrics["bag"]["stamp_gaps"]
+    report(f"f link faults {faults}; stamp gaps {gaps}; missed periods {metrics['control']['missed_periods']}; "
+           f"warnings {metrics['warnings']}")
+    assert all(code == 0 for code in codes.values()), codes
+    assert [(f["down_s"], "ended_by_run" in f) for f in faults] == [(1.0, False), (5.0, False), (30.0, False)]
+    end_s = max(bag["truth"])
+    assert faults[-1]["up_sim_s"] + 10.0 <= end_s, f"the run ended {end_s:.1f} s, too soon after the last outage"
+    # The loop on the robot ran on through every outage: every period's odometry and truth, recorded there.
+    assert "/odom" not in gaps and "/sim/ground_truth" not in gaps and "/wheel_states" not in gaps, gaps
+    assert metrics["bag"]["lost_messages"] == 0
+    assert metrics["control"]["missed_periods"] <= len(faults)        # 1 measured
+    log = {name: (out / "logs" / f"{name}.log").read_text(errors="replace") for name in ("controller", "bridge")}
+    assert log["controller"].count("silent for more than") >= len(faults), log["controller"][-2000:]
+    assert log["bridge"].count("brakes applied") >= len(faults), log["bridge"][-2000:]
+    fused_gap = gaps.get("/odometry/filtered", {"spans_s": []})["spans_s"]
+    for fault in faults:
+        down, up = fault["down_sim_s"], fault["up_sim_s"]
+        within = [t for t in bag["truth"] if down <= t <= up]
+        report(f"f {fault['down_s']:g} s outage: sim {down:.2f}-{up:.2f} s, {len(within)} periods; "
+               f"fused error 2-10 s after {max_error(bag, up + 2.0, up + 10.0) * 100:.1f} cm; "
+               f"EKF ok {ekf_ok_after(bag, up) - up:.2f} s after")
+        if up - down > STOP_WITHIN_S:      # the loop ran long enough in it to see the robot stop
+            assert all(bag["speed"][t] < STOPPED_M_S for t in within if t >= down + STOP_WITHIN_S)
+        assert ekf_ok_after(bag, up) - up <= EKF_OK_WITHIN_S
+        assert max_error(bag, up + 2.0, up + 10.0) < RECOVERED_ERROR_MAX_M
+        missing = [t for t in within if t not in bag["fused"]]
+        if up - down < HISTORY_S:
+            # Reliable and deep enough: DDS sent the EKF every wheel state once the link was back.
+            assert missing == [], (fault, missing[:5])
+        else:
+            # Past the lease: the EKF never had those periods, and the robot's bag says so.
+            assert len(missing) >= 0.9 * len(within)
+            assert any(a <= down + PERIOD_S and b >= up - PERIOD_S for a, b in fused_gap), (fault, fused_gap)
+    assert any("/odometry/filtered lacks" in w for w in metrics["warnings"]), metrics["warnings"]
+    assert bag["non_finite"] == 0
+
+
+def read_link_bag(bag_dir: Path) -> dict:
+    """From the robot's bag: truth pose and speed, fused pose, the EKF's status changes, and the
+    count of non-finite floats in everything the loop and the EKF published."""
+    import math
+
+    import numpy as np
+
+    from omniguide_cli.bag import read_messages
+    topics = read_messages(bag_dir, ["/sim/ground_truth", "/odometry/filtered", "/odom", "/wheel_cmd",
+                                     "/sim/motor_voltage", "/wheel_states", "/diagnostics"])
+    truth, speed, fused, statuses, non_finite = {}, {}, {}, [], 0
+    for topic in ("/sim/ground_truth", "/odometry/filtered", "/odom"):
+        for _, msg in topics[topic]:
+            t = round(gh.stamp_s(msg), 3)
+            p, v = msg.pose.pose.position, msg.twist.twist.linear
+            values = [p.x, p.y, *msg.pose.covariance, v.x, v.y, *msg.twist.covariance]
+            non_finite += sum(not math.isfinite(x) for x in values)
+            if topic == "/sim/ground_truth":
+                truth[t], speed[t] = np.array([p.x, p.y]), math.hypot(v.x, v.y)
+            elif topic == "/odometry/filtered":
+                fused[t] = np.array([p.x, p.y])
+    for topic in ("/wheel_cmd", "/sim/motor_voltage", "/wheel_states"):
+        for _, msg in topics[topic]:
+            non_finite += sum(not math.isfinite(x) for x in (*msg.position, *msg.velocity, *msg.effort))
+    for _, msg in topics["/diagnostics"]:
+        for status in msg.status:
+            if status.name == "omniguide_localization: ekf":
+                statuses.append((gh.stamp_s(msg), status.message))
+    return {"truth": truth, "speed": speed, "fused": fused, "ekf": statuses, "non_finite": non_finite}
+
+
+def max_error(bag: dict, t0: float, t1: float) -> float:
+    import numpy as np
+    errors = [float(np.hypot(*(bag["fused"][t] - bag["truth"][t]))) for t in bag["truth"]
+              if t0 <= t <= t1 and t in bag["fused"]]
+    assert errors, f"no fused estimate between {t0:.2f} and {t1:.2f} s"
+    return max(errors)
+
+
+def ekf_ok_after(bag: dict, t: float) -> float:
+    """The stamp of the EKF's first "ok" at or after ``t``."""
+    later = [(stamp, message) for stamp, message in bag["ekf"] if stamp >= t]
+    ok = [stamp for stamp, message in later if message == "ok"]
+    assert ok, f"the EKF is not ok after {t:.2f} s: {later[:5]}"
+    return ok[0]

@@ -169,7 +169,10 @@ class EkfNode(Node):
                 self.counters["late_wheel_states"] += 1
             return
         grip_speeds = self.watch_slip(stamp, omega)
-        self.filter.step(stamp, omega, grip_speeds)
+        # the encoders' angles bridge a gap in the wheel states (LaggedPoseFilter.step); unused
+        # otherwise, so a message without them (or with NaN) is still a period
+        angles = msg.position if len(msg.position) == 4 else None
+        self.filter.step(stamp, omega, grip_speeds, angles)
         omega = omega if grip_speeds is None else grip_speeds   # the output trusts what the filter trusted
         covariance = self.filter.covariance
         if self.last_stamp is None or self.filter.t_reset != self.last_reset_applied:
@@ -347,7 +350,7 @@ class EkfNode(Node):
             quarantined = [f"{reader} {h['state']}" for reader, h in status["readers"].items()
                            if h["state"] != READER_OK]
         values.update({"too_old": f.too_old, "late": f.late, "discarded_before_reset": f.discarded_before_reset,
-                       "replayed_periods": f.replayed_periods, "slip_periods": f.filter.slip_periods,
+                       "replayed_periods": f.replayed_periods, "wheel_gaps": f.gaps, "slip_periods": f.filter.slip_periods,
                        "wheel_slip": self.slip_watch.slipping,
                        "slip_detection": "on" if self.wheel_cmd_volts is not None else SLIP_DETECTION_OFF})
         slipping = self.slip_watch.slipping

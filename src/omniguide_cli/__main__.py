@@ -49,7 +49,7 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
     metrics, files = run_graph_scenario(args.scenario, Path(args.out), overrides=args.set or [],
                                         record_bag=not args.no_bag, restart_policy=args.restart_policy,
                                         view=_view(args), mode=args.mode, executor=args.executor,
-                                        hosts=args.hosts, first_dds_use=True)
+                                        hosts=args.hosts, first_dds_use=True, link_faults=args.link_down)
     print_summary(metrics, files, Path(args.out))
     return 0
 
@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "puts simulator, bridge, controller on robot and zigbee_emulator, localizer, ekf and "
                         "the recorder on infra; or place them yourself, 'robot:simulator,bridge,controller "
                         "infra:zigbee_emulator,localizer,ekf,recorder' (an unplaced recorder goes on the last host)")
+    p.add_argument("--link-down", action="append", default=[], metavar="HOST@SIM_S:DOWN_S",
+                   help="with --hosts: pull HOST's cable at SIM_S seconds of simulated time for DOWN_S wall "
+                        "seconds (its switch port down, then up); repeat for more outages")
     p.set_defaults(func=_cmd_scenario_run)
     p = scenario.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenario_list)

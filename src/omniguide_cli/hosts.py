@@ -126,6 +126,75 @@ def _check_host_name(host: str, hosts: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------------
+# Link faults
+# ------------------------------------------------------------------------------------------
+
+LINK_FAULT = re.compile(r"^([a-z][a-z0-9]{0,15})@(\d+(?:\.\d*)?):(\d+(?:\.\d*)?)$")
+
+
+@dataclasses.dataclass(frozen=True)
+class LinkFault:
+    """``host``'s cable pulled: its switch port down from simulated time ``at_sim_s`` for
+    ``down_s`` wall seconds (a network outage lasts real time, as DDS's leases count it)."""
+
+    host: str
+    at_sim_s: float
+    down_s: float
+
+
+def parse_link_faults(tokens: Sequence[str], placement: Placement) -> list[LinkFault]:
+    """``--link-down HOST@SIM_S:DOWN_S`` as given, in order of their start; refused unless HOST is
+    one of the run's hosts and the outages of a host do not overlap."""
+    faults = []
+    for token in tokens:
+        match = LINK_FAULT.match(token)
+        if not match:
+            raise HostsError(f"--link-down {token}: spell it HOST@SIM_S:DOWN_S (robot@60:5: robot's link down "
+                             "for 5 wall seconds from 60 s of simulated time)")
+        host, at, down = match.group(1), float(match.group(2)), float(match.group(3))
+        if host not in placement.hosts:
+            raise HostsError(f"--link-down {token}: no host '{host}' in --hosts {placement.spelling()}")
+        if down <= 0.0:
+            raise HostsError(f"--link-down {token}: the outage must last more than 0 s")
+        faults.append(LinkFault(host, at, down))
+    return sorted(faults, key=lambda f: f.at_sim_s)
+
+
+class LinkFaultSchedule:
+    """Takes the links down and up as the faults say, ticked with the run's simulated and wall
+    time; ``events`` is what happened, for the run's metrics. ``set_link(host, up)`` does it."""
+
+    def __init__(self, faults: Sequence[LinkFault], set_link) -> None:
+        self.pending = list(faults)
+        self.down: list[tuple[LinkFault, dict]] = []
+        self.set_link = set_link
+        self.events: list[dict] = []
+
+    def tick(self, sim_s: float, wall_s: float) -> None:
+        for fault, event in list(self.down):
+            if wall_s - event["down_wall_s"] >= fault.down_s:
+                self.set_link(fault.host, True)
+                event.update(up_sim_s=round(sim_s, 3), up_wall_s=round(wall_s, 3))
+                self.down.remove((fault, event))
+        busy = {fault.host for fault, _ in self.down}
+        while self.pending and self.pending[0].at_sim_s <= sim_s and self.pending[0].host not in busy:
+            fault = self.pending.pop(0)
+            self.set_link(fault.host, False)
+            event = {"host": fault.host, "at_sim_s": fault.at_sim_s, "down_s": fault.down_s,
+                     "down_sim_s": round(sim_s, 3), "down_wall_s": round(wall_s, 3)}
+            self.events.append(event)
+            self.down.append((fault, event))
+            busy.add(fault.host)
+
+    def restore(self) -> None:
+        """Every link up again (a run that ends mid-outage); the outage's end is not a fault's."""
+        for fault, event in self.down:
+            self.set_link(fault.host, True)
+            event["ended_by_run"] = True
+        self.down.clear()
+
+
+# ------------------------------------------------------------------------------------------
 # The address plan
 # ------------------------------------------------------------------------------------------
 
@@ -281,6 +350,11 @@ class EmulatedHosts:
             with contextlib.suppress(HostsError):
                 ip("netns", "del", name)
         self.created.clear()
+
+    def set_link(self, host: str, up: bool) -> None:
+        """``host``'s port on the switch up or down: the host sees its carrier go, as when a cable
+        is pulled; its own interface and addresses stay, so the nodes on it still talk to each other."""
+        ip("-n", self.plan.switch, "link", "set", self.plan.switch_port(host), "up" if up else "down")
 
     def command(self, host: str, argv: Sequence[str]) -> list[str]:
         return ["ip", "netns", "exec", self.plan.namespace(host), *argv]

@@ -33,7 +33,15 @@ from omniguide_core.scenario.files import load_scenario
 from omniguide_core.scenario.schema import scenario_to_dict
 
 from .dds import claim_domain_id
-from .hosts import NETWORK_DDS_ENV, EmulatedHosts, HostsError, inside_namespace, open_hosts
+from .hosts import (
+    NETWORK_DDS_ENV,
+    EmulatedHosts,
+    HostsError,
+    LinkFaultSchedule,
+    inside_namespace,
+    open_hosts,
+    parse_link_faults,
+)
 from .progress import Progress
 from .run_params import build_run_params, pace_by_recorder, relax_watchdog_for_lockstep, write_params_file
 
@@ -360,7 +368,7 @@ def close_hosts(network: EmulatedHosts | None) -> dict | None:
 
 
 def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: bool, mode, restart_policy: str,
-                          view, executor, hosts: Sequence[str]) -> tuple[dict, list[Path]]:
+                          view, executor, hosts: Sequence[str], link_faults: Sequence[str] = ()) -> tuple[dict, list[Path]]:
     """The same run by ``omniguide scenario run`` in a process of its own. Fast DDS lists the
     network interfaces once per process, at its first participant: one made before in this
     process would leave the start gate blind to the hosts' network."""
@@ -369,6 +377,7 @@ def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: b
                "--mode", mode or "lockstep", "--restart-policy", restart_policy, "--hosts", *hosts]
     command += [f"--set={item}" for item in overrides] + (["--no-bag"] if not record_bag else [])
     command += ["--executor", executor] if executor else []
+    command += [f"--link-down={fault}" for fault in link_faults]
     child = subprocess.Popen(command, env=dict(os.environ))
     try:
         code = child.wait()
@@ -385,16 +394,20 @@ def _run_in_fresh_process(scenario_ref: str, out: Path, overrides, record_bag: b
 def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), record_bag: bool = True,
                        mode: str | None = None, restart_policy: str = "stop",
                        view: tuple[str, int] | None = None, executor: str | None = None,
-                       hosts: Sequence[str] | None = None, first_dds_use: bool = False) -> tuple[dict, list[Path]]:
+                       hosts: Sequence[str] | None = None, first_dds_use: bool = False,
+                       link_faults: Sequence[str] = ()) -> tuple[dict, list[Path]]:
     """Run the node graph on a scenario; write out/metrics.json, pictures, logs and out/bag.
     ``view``: (host, port) of a live Foxglove view (omniguide_cli.view) served beside the run.
     ``executor``: the nodes' rclpy executor (omniguide_ros.runtime.EXECUTORS), else OMNIGUIDE_EXECUTOR's.
     ``hosts``: the nodes placed on emulated hosts, as ``--hosts`` spells it (omniguide_cli.hosts);
     None runs them all here. ``first_dds_use``: no DDS participant has been made in this process
-    yet (the CLI's case); else a run on hosts is made in a fresh process (_run_in_fresh_process)."""
+    yet (the CLI's case); else a run on hosts is made in a fresh process (_run_in_fresh_process).
+    ``link_faults``: outages of the hosts' links, as ``--link-down`` spells them (HOST@SIM_S:DOWN_S)."""
+    if link_faults and hosts is None:
+        raise HostsError("--link-down pulls a host's cable: it needs --hosts")
     if hosts is not None and not first_dds_use:
         return _run_in_fresh_process(scenario_ref, out, overrides, record_bag, mode, restart_policy, view,
-                                     executor, hosts)
+                                     executor, hosts, link_faults)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_ref, list(overrides))
     mode = mode or getattr(scenario, "mode", None) or "lockstep"
@@ -416,6 +429,14 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         shutil.rmtree(bag_dir)
     nodes = started_nodes(node_params)
     network = run_hosts(hosts, view, list(nodes), env, domain_lock)
+    try:
+        faults = LinkFaultSchedule(parse_link_faults(link_faults, network.placement), network.set_link) \
+            if network else None
+    except HostsError:
+        close_hosts(network)
+        if domain_lock is not None:
+            domain_lock.close()
+        raise
     graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=nodes,
                   place=network.node_command if network else None)
     if bag_dir is not None:
@@ -454,6 +475,8 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         while sim.process.poll() is None:
             graph.handle_deaths(expected={"simulator"})
             progress.update(supervisor.sim_time())
+            if faults is not None:
+                faults.tick(supervisor.sim_time(), time.monotonic() - run_began)
             time.sleep(0.05)
         progress.close()
         wall_run_s = time.monotonic() - run_began
@@ -478,7 +501,14 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
             stop_view_process(view_process)
         shutdown_s = time.monotonic() - shutdown_began
         supervisor.close()
+        if faults is not None:
+            faults.restore()
+            for fault in faults.pending:
+                print(f"[omniguide] WARNING: --link-down {fault.host}@{fault.at_sim_s:g}:{fault.down_s:g} never "
+                      "came: the run ended first", file=sys.stderr, flush=True)
         hosts_info = close_hosts(network)
+        if hosts_info is not None and faults is not None and faults.events:
+            hosts_info["link_faults"] = faults.events
         signal.signal(signal.SIGINT, previous_sigint)
         signal.signal(signal.SIGTERM, previous_sigterm)
         if domain_lock is not None:

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from omniguide_core.evaluation.metrics import build_metrics, initialization_errors, write_metrics_json
+from omniguide_core.evaluation.metrics import build_metrics, initialization_errors, stamp_gaps, write_metrics_json
 from omniguide_core.evaluation.plots import write_all_plots
 from omniguide_core.evaluation.run_record import RunRecord, align_to
 
@@ -111,6 +111,8 @@ def report_from_bag(bag_dir: Path, out: Path, scenario=None, run_info: dict | No
     messages = read_messages(bag_dir, None)
     record = record_from_messages(messages, _feedback_of(info))
     recording = recording_summary(bag_dir, simulator_counts(messages))
+    rate_hz = info["scenario"].get("controller", {}).get("rate_hz")
+    recording["stamp_gaps"] = per_period_gaps(messages, 1.0 / float(rate_hz)) if rate_hz else {}
     return _write_outputs(record, info["scenario"], info["run"], out, initialization_from_messages(messages),
                           recording)
 
@@ -135,6 +137,23 @@ def simulator_counts(topics: dict[str, list]) -> dict[str, float] | None:
         except ValueError:
             pass
     return counts
+
+
+# Streams with one message a control period once they start: a gap in one is a period its
+# publisher never sent (or the link never carried), not a slow loop.
+PER_PERIOD_TOPICS = ("/sim/ground_truth", "/wheel_states", "/odom", "/wheel_cmd", "/controller/state",
+                     "/odometry/filtered")
+
+
+def per_period_gaps(topics: dict[str, list], period_s: float) -> dict[str, dict]:
+    """topic -> its stamp_gaps, for the per-period topics the bag holds that have any."""
+    gaps = {}
+    for topic in PER_PERIOD_TOPICS:
+        stamps = [_stamp(msg) for _, msg in topics.get(topic, [])]
+        found = stamp_gaps(np.array(stamps), period_s) if len(stamps) > 1 else None
+        if found is not None:
+            gaps[topic] = found
+    return gaps
 
 
 def recording_summary(bag_dir: Path, simulator: dict[str, float] | None) -> dict[str, Any]:
@@ -234,7 +253,11 @@ def honest_counts(metrics: dict, recording: dict[str, Any]) -> list[str]:
     else:
         control["missed_periods_source"] = "bag stamps"
     metrics["bag"] = {k: recording[k] for k in ("lost_messages", "lost_by_topic", "uncounted_topics")}
-    warnings = []
+    metrics["bag"]["stamp_gaps"] = recording.get("stamp_gaps", {})
+    warnings = [f"{topic} lacks {gaps['missing_periods']} periods in {gaps['gaps']} gap(s), the longest "
+                f"{max(b - a for a, b in gaps['spans_s']):.2f} s (from {max(gaps['spans_s'], key=lambda s: s[1] - s[0])[0]:.2f} s): "
+                "never sent, or lost before the recorder"
+                for topic, gaps in metrics["bag"]["stamp_gaps"].items()]
     lost = recording["lost_messages"]
     if lost is None:
         warnings.append("the bag does not say what its recorder lost (no recording.json)")

@@ -279,3 +279,20 @@ def write_metrics_json(path: str | Path, metrics: Mapping[str, Any]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(metrics_json(metrics), encoding="utf-8")
     return path
+
+
+def stamp_gaps(stamps_s: np.ndarray, period_s: float) -> dict[str, Any] | None:
+    """The periods a per-period stream lacks between its first and last stamp: each gap's span
+    (the stamps either side) and the periods missing in it; None when nothing is missing.
+
+    A gap is a step of more than 1.5 periods (a stamp rounded to the ns is never that far off);
+    ``missing_periods`` counts the periods strictly between the two stamps. What a bag recorded
+    on one side of a link says the other side never sent (an EKF that got no wheel states)."""
+    t = np.unique(np.asarray(stamps_s, dtype=float))
+    steps = np.diff(t)
+    where = np.flatnonzero(steps > 1.5 * period_s)
+    if where.size == 0:
+        return None
+    missing = np.rint(steps[where] / period_s).astype(int) - 1
+    return {"gaps": int(where.size), "missing_periods": int(missing.sum()),
+            "spans_s": [[round(float(t[i]), 6), round(float(t[i + 1]), 6)] for i in where]}

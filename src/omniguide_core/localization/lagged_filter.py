@@ -26,6 +26,11 @@ from omniguide_core.platform.params import RobotParams
 # The pose filter with a short history: measurements fused at their own stamps
 # --------------------------------------------------------------------------------------------
 
+# Wheel periods further apart than this are a gap (a link down, a node stalled), not a period or
+# two lost: the speeds at its ends say nothing of the motion in it. Interpolating them over a
+# 21 s outage put the estimate 2.4 m off (test_hosts_graph f); the encoders counted through it.
+WHEEL_GAP_S = 0.1
+
 @dataclass
 class _Snapshot:
     t: float
@@ -33,6 +38,15 @@ class _Snapshot:
     pose: np.ndarray
     covariance: np.ndarray
     grip_speeds: Optional[np.ndarray] = None     # set while a wheel slipped (PoseFilter.predict)
+    angles: Optional[np.ndarray] = None          # the encoders' wheel angles [rad], when known
+    gap_speeds: Optional[np.ndarray] = None      # the encoders' mean speeds over a gap before it
+
+
+def _speeds_into(previous: _Snapshot, current: _Snapshot) -> tuple[np.ndarray, np.ndarray]:
+    """The wheel speeds at the start and end of the prediction from ``previous`` to ``current``."""
+    if current.gap_speeds is not None:
+        return current.gap_speeds, current.gap_speeds
+    return previous.omega, current.omega
 
 
 @dataclass(order=True)
@@ -73,6 +87,7 @@ class LaggedPoseFilter:
         self.late = 0
         self.discarded_before_reset = 0
         self.replayed_periods = 0
+        self.gaps = 0
 
     @property
     def t(self) -> Optional[float]:
@@ -111,23 +126,33 @@ class LaggedPoseFilter:
     def _reset(self, t: float, pose, covariance) -> None:
         self.filter.reset(pose, covariance, t)
         self.t_reset = t
-        omega = self._history[-1].omega if self._history else np.zeros(4)
-        self._history = [_Snapshot(t, omega, self.filter.pose, self.filter.covariance)]
+        last = self._history[-1] if self._history else None
+        self._history = [_Snapshot(t, last.omega if last else np.zeros(4), self.filter.pose, self.filter.covariance,
+                                   angles=last.angles if last else None)]
         kept = [p for p in self._pending if p.t >= t - _TIME_EPS]
         self.discarded_before_reset += len(self._pending) - len(kept)
         self._pending = kept
 
-    def step(self, t: float, omega, grip_speeds=None) -> None:
+    def step(self, t: float, omega, grip_speeds=None, angles=None) -> None:
         """One wheel period: predict to t with the previous and current wheel speeds (with
         ``grip_speeds`` while a wheel slips: PoseFilter.predict), apply a due reset, then fuse every
-        measurement that is due."""
+        measurement that is due. ``angles``: the encoders' wheel angles [rad] (unwrapped), if known:
+        across a gap of more than WHEEL_GAP_S they give the mean speeds the robot moved with, which
+        the prediction over the gap uses instead of the speeds at its ends (counted in ``gaps``)."""
         omega = np.asarray(omega, dtype=float)
+        angles = None if angles is None else np.asarray(angles, dtype=float)
+        current = _Snapshot(t, omega, self.filter.pose, self.filter.covariance, grip_speeds,
+                            angles if angles is not None and np.all(np.isfinite(angles)) else None)
         if self._history:
             last = self._history[-1]
             if t <= last.t:
                 raise LocalizationError(f"wheel period stamps must increase: {t} after {last.t}")
-            self.filter.predict(last.omega, omega, t - last.t, grip_speeds)
-        self._history.append(_Snapshot(t, omega, self.filter.pose, self.filter.covariance, grip_speeds))
+            if t - last.t > WHEEL_GAP_S and last.angles is not None and current.angles is not None:
+                current.gap_speeds = (current.angles - last.angles) / (t - last.t)
+                self.gaps += 1
+            self.filter.predict(*_speeds_into(last, current), t - last.t, grip_speeds)
+        current.pose, current.covariance = self.filter.pose, self.filter.covariance
+        self._history.append(current)
         if self._scheduled_reset is not None and t + _TIME_EPS >= self._scheduled_reset[0]:
             _, pose, covariance = self._scheduled_reset
             self._scheduled_reset = None
@@ -154,7 +179,7 @@ class LaggedPoseFilter:
         for i in range(start, len(self._history)):
             if i > start:
                 previous, current = self._history[i - 1], self._history[i]
-                self.filter.predict(previous.omega, current.omega, current.t - previous.t, current.grip_speeds)
+                self.filter.predict(*_speeds_into(previous, current), current.t - previous.t, current.grip_speeds)
                 self.replayed_periods += 1
             next_t = self._history[i + 1].t if i + 1 < len(self._history) else math.inf
             while queue and queue[0].t < next_t - _TIME_EPS:

@@ -196,6 +196,37 @@ def test_a_replayed_slip_period_predicts_the_same_and_is_not_counted_again():
     assert np.allclose(lagged.covariance, direct.covariance, atol=1e-15)
 
 
+def test_a_gap_in_the_wheel_states_is_bridged_by_the_encoders_not_the_speeds_at_its_ends():
+    """An outage: the robot drove at 0.2 m/s, braked to a stop within the gap, and the first period
+    after it says 0 rad/s. The speeds at the gap's ends would put it 0.1 m/s x 21 s = 2.1 m ahead;
+    the encoders' angles say how far the wheels turned, and the prediction follows them."""
+    from omniguide_core.localization.lagged_filter import WHEEL_GAP_S
+    moving = wheel_speeds_from_body_twist((0.2, 0.0, 0.0), PARAMS)
+    start = [2.0, 4.0, 0.0]
+
+    def run(with_angles: bool, gap_s: float) -> LaggedPoseFilter:
+        lagged = LaggedPoseFilter(PoseFilter(PARAMS, start, np.eye(3) * 0.01), delay_s=0.1, history_s=3.0)
+        for k in range(11):                      # 0.1 s at 0.2 m/s: the wheels turned moving * 0.1 s
+            lagged.step(k * 0.01, moving, None, moving * (k * 0.01) if with_angles else None)
+        braked = moving * 0.1 + moving * 0.25    # then 0.5 s of braking from 0.2 m/s: 5 cm more
+        lagged.step(0.1 + gap_s, np.zeros(4), None, braked if with_angles else None)
+        return lagged
+
+    bridged, interpolated = run(True, 21.0), run(False, 21.0)
+    assert bridged.gaps == 1 and interpolated.gaps == 0
+    # 2 cm in the first 0.1 s, 5 cm while braking: x = 2.07 m, as the encoders counted
+    assert bridged.pose[:2] == pytest.approx([2.07, 4.0], abs=1e-9)
+    assert interpolated.pose[0] == pytest.approx(2.02 + 0.1 * 21.0, abs=1e-6)   # the old extrapolation
+    # a period or two lost is not a gap: the speeds at its ends, as before (bit for bit)
+    short_with, short_without = run(True, WHEEL_GAP_S / 2), run(False, WHEEL_GAP_S / 2)
+    assert short_with.gaps == 0 and np.array_equal(short_with.pose, short_without.pose)
+    # NaN angles are no angles: the speeds at the ends
+    lagged = LaggedPoseFilter(PoseFilter(PARAMS, start, np.eye(3) * 0.01), delay_s=0.1, history_s=3.0)
+    lagged.step(0.0, moving, None, [np.nan] * 4)
+    lagged.step(1.0, moving, None, moving)
+    assert lagged.gaps == 0 and lagged.pose[0] == pytest.approx(2.2, abs=1e-6)
+
+
 def test_noise_grows_with_wheel_speed():
     slow, fast = (PoseFilter(PARAMS, [0, 0, 0], np.zeros((3, 3))) for _ in range(2))
     for pose_filter, speed in ((slow, 0.05), (fast, 0.5)):
