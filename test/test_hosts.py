@@ -11,8 +11,11 @@ from omniguide_cli.hosts import (
     DEFAULT_PLACEMENT,
     NAMESPACE_PREFIX,
     HostsError,
+    LinkFault,
+    LinkFaultSchedule,
     Placement,
     parse_hosts,
+    parse_link_faults,
     plan_network,
     stale_namespaces,
 )
@@ -98,3 +101,32 @@ def test_only_this_modules_namespaces_of_dead_runs_count_as_stale():
 def test_placement_spelling_round_trips():
     placement = Placement({"robot": ("simulator", "bridge"), "infra": ("ekf",)})
     assert parse_hosts(placement.spelling().split(), NODES) == placement
+
+
+def test_link_faults_are_spelt_host_at_sim_time_for_wall_seconds_and_checked():
+    placement = parse_hosts(["robot,infra"], NODES)
+    assert parse_link_faults(["robot@66:30", "infra@52.5:1"], placement) == [
+        LinkFault("infra", 52.5, 1.0), LinkFault("robot", 66.0, 30.0)]
+    for bad, why in (("robot@66", "spell it"), ("robot:66:1", "spell it"), ("third@1:1", "no host 'third'"),
+                     ("robot@1:0", "more than 0 s"), ("robot@-1:1", "spell it")):
+        with pytest.raises(HostsError, match=why):
+            parse_link_faults([bad], placement)
+
+
+def test_the_schedule_pulls_a_cable_at_its_sim_time_and_plugs_it_after_its_wall_seconds():
+    calls = []
+    schedule = LinkFaultSchedule([LinkFault("robot", 10.0, 5.0), LinkFault("robot", 11.0, 1.0)],
+                                 lambda host, up: calls.append((host, up)))
+    schedule.tick(9.99, 100.0)
+    assert calls == []
+    schedule.tick(10.0, 100.0)                  # down at sim 10 s
+    schedule.tick(12.0, 104.9)                  # the second is due, but robot's cable is out already
+    assert calls == [("robot", False)]
+    schedule.tick(12.5, 105.0)                  # 5 wall s later: up, and the second one down at once
+    assert calls == [("robot", False), ("robot", True), ("robot", False)]
+    schedule.tick(13.0, 105.5)
+    schedule.restore()                          # the run ended mid-outage
+    assert calls[-1] == ("robot", True) and schedule.pending == []
+    first, second = schedule.events
+    assert (first["down_sim_s"], first["up_sim_s"], first["up_wall_s"] - first["down_wall_s"]) == (10.0, 12.5, 5.0)
+    assert second["down_sim_s"] == 12.5 and second.get("ended_by_run") and "up_sim_s" not in second

@@ -11,6 +11,7 @@ from omniguide_core.evaluation.metrics import (
     build_metrics,
     control_metrics,
     localization_metrics,
+    stamp_gaps,
     tracking_metrics,
     write_metrics_json,
 )
@@ -328,3 +329,10 @@ def test_initialization_errors_are_against_the_truth_at_the_initial_pose_stamp()
     assert errors["init_heading_error_deg"] == pytest.approx(np.degrees(0.1))
     with pytest.raises(MetricsError):
         initialization_errors(1.0, pose, t_truth, truth)          # before any truth
+
+
+def test_stamp_gaps_count_the_periods_a_stream_lacks():
+    stamps = np.round(np.concatenate([np.arange(0.0, 1.0, 0.01), np.arange(1.5, 2.0, 0.01), [2.03]]), 2)
+    assert stamp_gaps(stamps, 0.01) == {"gaps": 2, "missing_periods": 50 + 3, "spans_s": [[0.99, 1.5], [1.99, 2.03]]}
+    assert stamp_gaps(np.round(np.arange(0.0, 5.0, 0.01), 2), 0.01) is None   # every period: none
+    assert stamp_gaps(np.array([0.0, 0.01, 0.01, 0.02]), 0.01) is None       # a resend is no gap
