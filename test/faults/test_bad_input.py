@@ -32,7 +32,7 @@ simulator's amplifier clip them to their rails (counted: saturated_commands, cla
 | zigbee_emulator | /sim/ground_truth | as the controller's feedback | as the bridge's | rejected_truth, rejected_truth_stamps, late_truth |
 | localizer | /zigbee/rssi | stamps only; the content is omniguide_localization/test/test_localizer_node.py | as the bridge's | rejected_stamp, rejected_out_of_order |
 | localizer | /odom (while it initializes) | as the controller's feedback | as the bridge's | rejected_odometry_invalid, rejected_odometry_stamp, rejected_odometry_out_of_order |
-| ekf | /wheel_states | velocity NaN, +-inf, [], 3 and 5 values, 1e12, 1e308; NaN position (unused: accepted) | as the bridge's | rejected_wheel_states, rejected_wheel_states_stamp, late_wheel_states |
+| ekf | /wheel_states | velocity NaN, +-inf, [], 3 and 5 values, 1e12, 1e308; NaN position (accepted: the angles only bridge a gap of more than 0.1 s, and NaN ones do not) | as the bridge's | rejected_wheel_states, rejected_wheel_states_stamp, late_wheel_states |
 | ekf | /wheel_cmd | effort NaN, +-inf, [], 3 and 5 values, 1e12, 1e308, then a good one (its slip detector on from then) | none: the latest command is the voltage of the next period | rejected_wheel_cmd, wheel_slips |
 | ekf (tight) | /zigbee/rssi | NaN, inf, 1e12 dBm, unknown reader, a point at 1e30 (Point32 is float32), no channels, lengths that disagree, frame odom | > 1 s ahead or negative: refused; older than history_s (3 s): the filter's too_old | rejected_rssi_* |
 | ekf (loose) | /zigbee/pose | NaN, 1e12, inf and 1e308 covariance, frame odom, zero and asymmetric covariance | as /zigbee/rssi | rejected_fix_invalid, rejected_fix_stamp |

@@ -153,6 +153,7 @@ def test_dropped_delayed_and_reordered_wheel_states_leave_the_ekf_running_and_bo
     # after it, and not more than the relay had sent out of order when the counters were read.
     assert len(late) <= int(diag["late_wheel_states"]) <= late_sent, (len(late), diag["late_wheel_states"], late_sent)
     assert len(stamps) >= 0.75 * SIM_S * 100
-    # A lost period is integrated over the next one's interval: the estimate stays in the fix noise.
+    # A lost period or two is integrated over the next one's interval (a gap over 0.1 s would follow the
+    # encoders' angles: test_hosts_graph f): the estimate stays in the fix noise.
     assert fused_err.max() < FUSED_ERROR_MAX_M and np.degrees(heading_err.max()) < HEADING_ERROR_MAX_DEG
     assert not np.any(np.isnan(fused_err))
