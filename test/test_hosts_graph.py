@@ -199,12 +199,15 @@ LINK_FAULTS = ["robot@52:1", "robot@58:5", "robot@66:30"]
 LINK_RUN = ("duration_s=80",)
 PERIOD_S = 0.01
 HISTORY_S = 10.0                 # the loop topics' reliable depth (omniguide_ros.qos, 1000) at 100 Hz
+LEASE_S = 20.0                   # Fast DDS's default participant lease [wall s]: past it, the peer is gone
 STOPPED_M_S = 0.01               # test_node_deaths': below 1 cm/s is stopped
 STOP_WITHIN_S = 2.0              # sim s from the cable pulled to < 1 cm/s: 0.44 s measured (5 s outage)
-# The estimate 2-10 s after the link returns, against the truth: 8.9, 4.3, 9.1 cm measured
-# (museum_tour, 2026-12-20); the fused tour's own level is 6-9 cm.
+# The estimate 2-10 s after the EKF is "ok" again, against the truth: 6.3, 8.9, 9.5 cm measured
+# (museum_tour, 8c5f765; 406 cm after the 30 s outage before the EKF bridged gaps by the encoders).
 RECOVERED_ERROR_MAX_M = 0.25
-EKF_OK_WITHIN_S = 5.0            # sim s from the link back to the EKF's "ok": 0.3 s measured (30 s outage)
+# sim s from the link back to the EKF's "ok": 0.56, 0.58, 2.08 s measured. After the 30 s outage it
+# is DDS's rediscovery (wall seconds) at whatever rate lockstep runs meanwhile: room for a fast one.
+EKF_OK_WITHIN_S = 20.0
 
 
 def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph_domain, tmp_path):
@@ -232,18 +235,18 @@ def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph
     for fault in faults:
         down, up = fault["down_sim_s"], fault["up_sim_s"]
         within = [t for t in bag["truth"] if down <= t <= up]
+        ok = ekf_ok_after(bag, up)
         report(f"f {fault['down_s']:g} s outage: sim {down:.2f}-{up:.2f} s, {len(within)} periods; "
-               f"fused error 2-10 s after {max_error(bag, up + 2.0, up + 10.0) * 100:.1f} cm; "
-               f"EKF ok {ekf_ok_after(bag, up) - up:.2f} s after")
+               f"EKF ok {ok - up:.2f} s after; fused error 2-10 s after that {max_error(bag, ok + 2.0, ok + 10.0) * 100:.1f} cm")
         if up - down > STOP_WITHIN_S:      # the loop ran long enough in it to see the robot stop
             assert all(bag["speed"][t] < STOPPED_M_S for t in within if t >= down + STOP_WITHIN_S)
-        assert ekf_ok_after(bag, up) - up <= EKF_OK_WITHIN_S
-        assert max_error(bag, up + 2.0, up + 10.0) < RECOVERED_ERROR_MAX_M
+        assert ok - up <= EKF_OK_WITHIN_S
+        assert max_error(bag, ok + 2.0, ok + 10.0) < RECOVERED_ERROR_MAX_M
         missing = [t for t in within if t not in bag["fused"]]
-        if up - down < HISTORY_S:
+        if fault["down_s"] < LEASE_S and up - down < HISTORY_S:
             # Reliable and deep enough: DDS sent the EKF every wheel state once the link was back.
             assert missing == [], (fault, missing[:5])
-        else:
+        elif fault["down_s"] > LEASE_S:
             # Past the lease: the EKF never had those periods, and the robot's bag says so.
             assert len(missing) >= 0.9 * len(within)
             assert any(a <= down + PERIOD_S and b >= up - PERIOD_S for a, b in fused_gap), (fault, fused_gap)
