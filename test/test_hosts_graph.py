@@ -199,6 +199,7 @@ LINK_FAULTS = ["robot@52:1", "robot@58:5", "robot@66:30"]
 LINK_RUN = ("duration_s=80",)
 PERIOD_S = 0.01
 HISTORY_S = 10.0                 # the loop topics' reliable depth (omniguide_ros.qos, 1000) at 100 Hz
+INFRA_TOPICS = {"/odometry/filtered", "/zigbee/rssi", "/zigbee/pose", "/localization/initial_pose"}
 LEASE_S = 20.0                   # Fast DDS's default participant lease [wall s]: past it, the peer is gone
 STOPPED_M_S = 0.01               # test_node_deaths': below 1 cm/s is stopped
 STOP_WITHIN_S = 2.0              # sim s from the cable pulled to < 1 cm/s: 0.44 s measured (5 s outage)
@@ -226,7 +227,10 @@ def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph
     assert faults[-1]["up_sim_s"] + 10.0 <= end_s, f"the run ended {end_s:.1f} s, too soon after the last outage"
     # The loop on the robot ran on through every outage: every period's odometry and truth, recorded there.
     assert "/odom" not in gaps and "/sim/ground_truth" not in gaps and "/wheel_states" not in gaps, gaps
-    assert metrics["bag"]["lost_messages"] == 0
+    # The recorder (on the robot) lost nothing of the robot's topics; of infra's, what an outage
+    # past the lease cut in flight, counted by its sequence numbers (1 estimate measured).
+    lost = metrics["bag"]["lost_by_topic"]
+    assert set(lost) <= INFRA_TOPICS and sum(lost.values()) <= len(faults), lost
     assert metrics["control"]["missed_periods"] <= len(faults)        # 1 measured
     log = {name: (out / "logs" / f"{name}.log").read_text(errors="replace") for name in ("controller", "bridge")}
     assert log["controller"].count("silent for more than") >= len(faults), log["controller"][-2000:]
