@@ -40,6 +40,7 @@ from .hosts import (
     LinkFaultSchedule,
     inside_namespace,
     open_hosts,
+    parse_hosts,
     parse_link_faults,
 )
 from .progress import Progress
@@ -405,6 +406,8 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     ``link_faults``: outages of the hosts' links, as ``--link-down`` spells them (HOST@SIM_S:DOWN_S)."""
     if link_faults and hosts is None:
         raise HostsError("--link-down pulls a host's cable: it needs --hosts")
+    # refused before anything is made, as a bad placement is
+    planned_faults = parse_link_faults(link_faults, parse_hosts(hosts, list(NODE_EXECUTABLES))) if link_faults else []
     if hosts is not None and not first_dds_use:
         return _run_in_fresh_process(scenario_ref, out, overrides, record_bag, mode, restart_policy, view,
                                      executor, hosts, link_faults)
@@ -429,14 +432,7 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         shutil.rmtree(bag_dir)
     nodes = started_nodes(node_params)
     network = run_hosts(hosts, view, list(nodes), env, domain_lock)
-    try:
-        faults = LinkFaultSchedule(parse_link_faults(link_faults, network.placement), network.set_link) \
-            if network else None
-    except HostsError:
-        close_hosts(network)
-        if domain_lock is not None:
-            domain_lock.close()
-        raise
+    faults = LinkFaultSchedule(planned_faults, network.set_link) if network else None
     graph = Graph(out, params_file, env, restart_policy=restart_policy, nodes=nodes,
                   place=network.node_command if network else None)
     if bag_dir is not None:
@@ -474,9 +470,10 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
         progress = Progress(total_s)
         while sim.process.poll() is None:
             graph.handle_deaths(expected={"simulator"})
-            progress.update(supervisor.sim_time())
+            sim_s = supervisor.sim_time()
+            progress.update(sim_s)
             if faults is not None:
-                faults.tick(supervisor.sim_time(), time.monotonic() - run_began)
+                faults.tick(sim_s, time.monotonic() - run_began)
             time.sleep(0.05)
         progress.close()
         wall_run_s = time.monotonic() - run_began
