@@ -18,3 +18,6 @@
     gear_ratio: 20
     qep_bits: 18
     dac_bits: 12
+    # tf frames: "" gives base_link and odom; a fleet's robot k gets "robot_k/" (robot_k/base_link).
+    # "map" is the floor's and stays unprefixed.
+    frame_prefix: ""

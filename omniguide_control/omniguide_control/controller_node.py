@@ -82,7 +82,7 @@ from omniguide_ros.params import declare_and_read
 from omniguide_ros.qos import LATCHED, LOOP_QOS_DEPTH, RELIABLE
 from omniguide_ros.runtime import main_for, wall_timer
 
-FEEDBACK_TOPICS = {"odom": "/odom", "fused": "/odometry/filtered", "truth": "/sim/ground_truth"}
+FEEDBACK_TOPICS = {"odom": "odom", "fused": "odometry/filtered", "truth": "sim/ground_truth"}
 STATE_NAMES = ["error_x", "error_y", "error_theta", "beta_hat", "saturated", "lyapunov",
                "compute_us", "missed_periods", "rejected_feedback"]
 SCHEMA = CONTROLLER
@@ -94,6 +94,7 @@ class ControllerNode(Node):
         super().__init__("controller")
         p = declare_and_read(self, SCHEMA)
         self.p = p
+        self.base_frame = p["frame_prefix"] + "base_link"
         self.nominal = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="controller")
         self.gains = ControllerGains(kp=tuple(p["kp"]), k=tuple(p["k"]), gamma=p["gamma"], rate_hz=p["rate_hz"],
                                      beta_band=tuple(p["beta_band"]),
@@ -121,19 +122,19 @@ class ControllerNode(Node):
         self.counters = {"steps": 0, "missed_periods": 0, "rejected_feedback": 0, "duplicates": 0,
                          "time_jumps_back": 0}
 
-        self.pub_cmd = self.create_publisher(JointState, "/wheel_cmd", RELIABLE)
-        self.pub_state = self.create_publisher(JointState, "/controller/state", RELIABLE)
-        self.pub_ref = self.create_publisher(Odometry, "/controller/reference", RELIABLE)
-        self.pub_path = self.create_publisher(Path, "/controller/path", LATCHED)
+        self.pub_cmd = self.create_publisher(JointState, "wheel_cmd", RELIABLE)
+        self.pub_state = self.create_publisher(JointState, "controller/state", RELIABLE)
+        self.pub_ref = self.create_publisher(Odometry, "controller/reference", RELIABLE)
+        self.pub_path = self.create_publisher(Path, "controller/path", LATCHED)
         self.sub_feedback = self.create_subscription(Odometry, FEEDBACK_TOPICS[p["feedback"]], self.on_feedback,
                                                      RELIABLE)
-        self.create_subscription(PoseStamped, "/goal_pose", self.on_goal, 10)
-        self.create_subscription(TwistStamped, "/cmd_vel", self.on_cmd_vel, 10)
+        self.create_subscription(PoseStamped, "goal_pose", self.on_goal, 10)
+        self.create_subscription(TwistStamped, "cmd_vel", self.on_cmd_vel, 10)
         if self.waiting_for_initial_pose:
-            self.create_subscription(PoseWithCovarianceStamped, "/localization/initial_pose", self.on_initial_pose,
+            self.create_subscription(PoseWithCovarianceStamped, "localization/initial_pose", self.on_initial_pose,
                                      LATCHED)
         wall_timer(self, 0.05, self.watch_feedback)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"controller ready: {p['controller_type']} at {p['rate_hz']:g} Hz, feedback={p['feedback']} "
@@ -169,13 +170,13 @@ class ControllerNode(Node):
         # starts at the first period at or after it, so a sender can schedule it.
         try:
             goal = checked_pose(msg.pose, "/goal_pose")
-            if msg.header.frame_id not in ("map", "", "base_link"):   # no tf here: other frames cannot be used
-                raise RejectedMessage(f"/goal_pose in frame '{msg.header.frame_id}', not 'map' or 'base_link'")
+            if msg.header.frame_id not in ("map", "", self.base_frame):   # no tf here: other frames cannot be used
+                raise RejectedMessage(f"/goal_pose in frame '{msg.header.frame_id}', not 'map' or '{self.base_frame}'")
         except RejectedMessage as exc:
             tally(self.counters, "rejected_goals")
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
-        if msg.header.frame_id == "base_link":
+        if msg.header.frame_id == self.base_frame:
             self.pending_relative_goal = (time_to_sec(msg.header.stamp), goal)
             return
         if self.waiting_for_initial_pose:
@@ -210,8 +211,8 @@ class ControllerNode(Node):
     def on_cmd_vel(self, msg: TwistStamped) -> None:
         # Converted and checked here, integrated at the next period (reference_at).
         try:
-            if msg.header.frame_id not in ("", "base_link"):
-                raise RejectedMessage(f"/cmd_vel in frame '{msg.header.frame_id}', not 'base_link'")
+            if msg.header.frame_id not in ("", self.base_frame):
+                raise RejectedMessage(f"/cmd_vel in frame '{msg.header.frame_id}', not '{self.base_frame}'")
             twist, clamped = limit_twist([msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z],
                                          self.cmd_vel_limits)
         except (RejectedMessage, TrajectoryError) as exc:
@@ -410,11 +411,11 @@ class ControllerNode(Node):
         compute_us = (time.perf_counter() - began) * 1e6
         self.counters["steps"] += 1
         ros_stamp = sec_to_time(stamp)
-        self.last_command = make_joint_state(ros_stamp, "base_link", WHEEL_NAMES, effort=out.voltage)
+        self.last_command = make_joint_state(ros_stamp, self.base_frame, WHEEL_NAMES, effort=out.voltage)
         self.pub_cmd.publish(self.last_command)
         if self.waiting_for_initial_pose:
             return    # the feedback frame is not the map yet: nothing to evaluate
-        self.pub_ref.publish(make_odometry(ros_stamp, "map", "base_link_reference", reference.pose, reference.velocity))
+        self.pub_ref.publish(make_odometry(ros_stamp, "map", self.base_frame + "_reference", reference.pose, reference.velocity))
         values = [*out.tracking_error, out.beta_hat, float(out.saturated), out.lyapunov, compute_us,
                   self.counters["missed_periods"], self.counters["rejected_feedback"]]
         self.pub_state.publish(make_joint_state(ros_stamp, "", STATE_NAMES, position=values))
@@ -435,7 +436,7 @@ class ControllerNode(Node):
             self.timed_out = True
             self.get_logger().error(f"feedback {FEEDBACK_TOPICS[self.p['feedback']]} silent for more than "
                                     f"{self.p['feedback_timeout_s']} s: commanding 0 V")
-            self.last_command = make_joint_state(sec_to_time(self.last_stamp), "base_link", WHEEL_NAMES,
+            self.last_command = make_joint_state(sec_to_time(self.last_stamp), self.base_frame, WHEEL_NAMES,
                                                  effort=np.zeros(4))
             self.pub_cmd.publish(self.last_command)
 

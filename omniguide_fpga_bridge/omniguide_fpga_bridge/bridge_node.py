@@ -70,6 +70,8 @@ class BridgeNode(Node):
         super().__init__("bridge")
         p = declare_and_read(self, SCHEMA)
         self.p = p
+        self.base_frame = p["frame_prefix"] + "base_link"
+        self.odom_frame = p["frame_prefix"] + "odom"
         self.params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="bridge")
         self.period = 1.0 / p["control_rate_hz"]
         self.lock = threading.Lock()  # the register map is shared with the TCP server thread
@@ -93,14 +95,14 @@ class BridgeNode(Node):
                          "watchdog_trips": 0, "saturated_commands": 0, "brake_applications": 0,
                          "late_wheel_states": 0, "time_jumps_back": 0, "sim_timeouts": 0, "wheel_slips": 0}
 
-        self.pub_motor = self.create_publisher(JointState, "/sim/motor_voltage", RELIABLE)
-        self.pub_brake = self.create_publisher(Bool, "/sim/wheel_brake", LATCHED)
+        self.pub_motor = self.create_publisher(JointState, "sim/motor_voltage", RELIABLE)
+        self.pub_brake = self.create_publisher(Bool, "sim/wheel_brake", LATCHED)
         self.brake_published: bool | None = None
-        self.pub_wheels = self.create_publisher(JointState, "/wheel_states", RELIABLE)
-        self.pub_odom = self.create_publisher(Odometry, "/odom", RELIABLE)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "/sim/wheel_states", self.on_wheel_states, RELIABLE)
-        self.create_subscription(JointState, "/wheel_cmd", self.on_command, RELIABLE)
+        self.pub_wheels = self.create_publisher(JointState, "wheel_states", RELIABLE)
+        self.pub_odom = self.create_publisher(Odometry, "odom", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.create_subscription(JointState, "sim/wheel_states", self.on_wheel_states, RELIABLE)
+        self.create_subscription(JointState, "wheel_cmd", self.on_command, RELIABLE)
         wall_timer(self, WATCHDOG_TICK_S, self.on_watchdog_tick)
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.server = None
@@ -177,9 +179,9 @@ class BridgeNode(Node):
         self.last_wheel_msg_stamp = msg.header.stamp
         self.counters["periods"] += 1
         wheel_angle = counts_to_wheel_angle(unwrapped, self.params)
-        self.last_outputs = (make_joint_state(msg.header.stamp, "base_link", WHEEL_NAMES,
+        self.last_outputs = (make_joint_state(msg.header.stamp, self.base_frame, WHEEL_NAMES,
                                               position=wheel_angle, velocity=omega),
-                             make_odometry(msg.header.stamp, "odom", "base_link", pose,
+                             make_odometry(msg.header.stamp, self.odom_frame, self.base_frame, pose,
                                            world_velocity_from_wheel_speeds(pose[2], omega, self.params),
                                            pose_cov=self.odometry.covariance()))
         self.pub_wheels.publish(self.last_outputs[0])
@@ -269,7 +271,7 @@ class BridgeNode(Node):
             self.brake_published = brake
             self.counters["brake_applications"] += int(brake)
         volts = self.dac.code_to_voltage(np.asarray(codes))
-        self.pub_motor.publish(make_joint_state(stamp, "base_link", WHEEL_NAMES, effort=volts))
+        self.pub_motor.publish(make_joint_state(stamp, self.base_frame, WHEEL_NAMES, effort=volts))
         self.answered_stamp = max(time_to_sec(stamp), self.answered_stamp or 0.0)
 
     def waiting_for_command(self) -> bool:

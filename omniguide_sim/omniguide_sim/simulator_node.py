@@ -67,6 +67,7 @@ class SimulatorNode(Node):
         p = declare_and_read(self, SCHEMA)
         params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="simulator")
         self.p = p
+        self.base_frame = p["frame_prefix"] + "base_link"
         self.physics_steps_per_period = max(1, int(round(p["physics_rate_hz"] / p["control_rate_hz"])))
         self.period = self.physics_steps_per_period / p["physics_rate_hz"]
         # The body from the package's URDF, which /robot_description publishes (latched).
@@ -92,16 +93,16 @@ class SimulatorNode(Node):
         self.held_since: float | None = None          # wall time a period began waiting for it
 
         self.pub_clock = self.create_publisher(Clock, "/clock", RELIABLE)
-        self.pub_wheels = self.create_publisher(JointState, "/sim/wheel_states", RELIABLE)
-        self.pub_truth = self.create_publisher(Odometry, "/sim/ground_truth", RELIABLE)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.pub_description = self.create_publisher(String, "/robot_description", LATCHED)
+        self.pub_wheels = self.create_publisher(JointState, "sim/wheel_states", RELIABLE)
+        self.pub_truth = self.create_publisher(Odometry, "sim/ground_truth", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self.pub_description = self.create_publisher(String, "robot_description", LATCHED)
         self.pub_description.publish(String(data=self.robot_description))
-        self.create_subscription(JointState, "/sim/motor_voltage", self.on_voltage, RELIABLE)
-        self.create_subscription(Bool, "/sim/wheel_brake", self.on_brake, LATCHED)
+        self.create_subscription(JointState, "sim/motor_voltage", self.on_voltage, RELIABLE)
+        self.create_subscription(Bool, "sim/wheel_brake", self.on_brake, LATCHED)
         self.paced_by_recorder = p["mode"] == "lockstep" and p["recorder_max_lag_s"] > 0.0
         if self.paced_by_recorder:
-            self.create_subscription(Clock, "/recorder/progress", self.on_recorder_progress, LATCHED)
+            self.create_subscription(Clock, "recorder/progress", self.on_recorder_progress, LATCHED)
         self.started_wall = time.monotonic()
         self.start_requested = p["autostart"]
         self.create_service(Trigger, "~/start", self.on_start)
@@ -137,11 +138,11 @@ class SimulatorNode(Node):
     def publish_period(self) -> None:
         stamp = sec_to_time(self.sim_time)
         self.pub_clock.publish(Clock(clock=stamp))
-        self.pub_wheels.publish(make_joint_state(stamp, "base_link", WHEEL_NAMES,
+        self.pub_wheels.publish(make_joint_state(stamp, self.base_frame, WHEEL_NAMES,
                                                  position=self.plant.wheel_angles,
                                                  velocity=self.plant.wheel_rates,
                                                  effort=self.plant.traction_forces))
-        self.pub_truth.publish(make_odometry(stamp, "map", "base_link", self.plant.pose,
+        self.pub_truth.publish(make_odometry(stamp, "map", self.base_frame, self.plant.pose,
                                              self.plant.world_velocity))
         self.last_publish_wall = time.monotonic()
 

@@ -44,6 +44,8 @@ def _cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
 
 
 def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
+    if args.robots is not None or args.robot:
+        return _run_fleet(args)
     from .orchestrate import run_graph_scenario
     from .report import print_summary
     metrics, files = run_graph_scenario(args.scenario, Path(args.out), overrides=args.set or [],
@@ -51,6 +53,20 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
                                         view=_view(args), mode=args.mode, executor=args.executor,
                                         hosts=args.hosts, first_dds_use=True, link_faults=args.link_down)
     print_summary(metrics, files, Path(args.out))
+    return 0
+
+
+def _run_fleet(args: argparse.Namespace) -> int:
+    from .fleet import FleetError, print_fleet_summary, run_fleet
+    alone = [flag for flag, given in (("--hosts", args.hosts), ("--link-down", args.link_down), ("--view", args.view),
+                                      ("--no-bag", args.no_bag), ("--restart-policy restart", args.restart_policy == "restart"),
+                                      ("--mode realtime", args.mode == "realtime")) if given]
+    if alone:
+        raise FleetError(f"--robots runs each robot's graph recorded, in lockstep, on this host; without {', '.join(alone)}")
+    if args.robots is None:
+        raise FleetError("--robot K:KEY=VALUE needs --robots N")
+    fleet = run_fleet(args.scenario, Path(args.out), args.robots, overrides=args.set or [], robot_overrides=args.robot)
+    print_fleet_summary(fleet, Path(args.out))
     return 0
 
 
@@ -132,6 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-down", action="append", default=[], metavar="HOST@SIM_S:DOWN_S",
                    help="with --hosts: pull HOST's cable at SIM_S seconds of simulated time for DOWN_S wall "
                         "seconds (its switch port down, then up); repeat for more outages")
+    p.add_argument("--robots", type=int, metavar="N",
+                   help="a fleet: N robots on one floor, each its own graph under /robot_K (frames robot_K/...), "
+                        "sharing one ZigBee emulator; robot K's scenario has seed + K - 1; OUT/robot_K/ per robot")
+    p.add_argument("--robot", action="append", default=[], metavar="K:KEY=VALUE",
+                   help="with --robots: a scenario override of robot K only (its start, route, seed...)")
     p.set_defaults(func=_cmd_scenario_run)
     p = scenario.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenario_list)

@@ -89,6 +89,10 @@ class NodeProcess:
     process: subprocess.Popen | None = None
     restarts: int = 0
     command: list[str] | None = None    # not a ROS package executable (the recorder)
+    # A fleet's node: its ROS name (name is the process's), parameters and remappings
+    node_name: str | None = None
+    params_file: Path | None = None
+    ros_args: tuple[str, ...] = ()
 
     def tail(self, lines: int = 15) -> str:
         try:
@@ -162,10 +166,16 @@ class Graph:
         self.place = place or (lambda name, command: command)   # (node, command) -> the command on its host
         (out_dir / "logs").mkdir(parents=True, exist_ok=True)
         self.nodes = {name: NodeProcess(name, pkg, exe, out_dir / "logs" / f"{name}.log")
-                      for name, (pkg, exe) in (nodes or NODE_EXECUTABLES).items()}
+                      for name, (pkg, exe) in (NODE_EXECUTABLES if nodes is None else nodes).items()}
         self.events: list[str] = []
         self.stop_s: dict[str, float] = {}   # node -> seconds from its SIGINT to its exit
         self._interrupted_at: dict[str, float] = {}
+
+    def add_node(self, name: str, package: str, executable: str, node_name: str, params_file: Path,
+                 ros_args: Sequence[str]) -> None:
+        """A node under another ROS name than its process's ``name`` (a fleet's /robot_1/ekf)."""
+        self.nodes[name] = NodeProcess(name, package, executable, self.out_dir / "logs" / f"{name}.log",
+                                       node_name=node_name, params_file=params_file, ros_args=tuple(ros_args))
 
     def add_process(self, name: str, command: list[str]) -> None:
         """A process of the graph that is not a package's node executable (the recorder)."""
@@ -175,7 +185,8 @@ class Graph:
         if node.command is not None:
             return list(node.command)
         exe = find_executable(node.package, node.executable)
-        command = [str(exe), "--ros-args", "--params-file", str(self.params_file), "-r", f"__node:={node.name}"]
+        command = [str(exe), "--ros-args", "--params-file", str(node.params_file or self.params_file),
+                   "-r", f"__node:={node.node_name or node.name}", *node.ros_args]
         if restart:
             for key, value in RESTART_OVERRIDES.get(node.name, {}).items():
                 command += ["-p", f"{key}:={json.dumps(value)}"]   # JSON scalars are YAML ones
@@ -270,19 +281,21 @@ class Graph:
 
 
 def start_gate(env: dict[str, str], expected_nodes: list[str], recorded: bool, watch_clock: bool = True,
-               namespace: str | None = None):
+               namespace: str | None = None, robot_namespace: str = ""):
     """The supervisor.Supervisor of a run: an rclpy node in this process, on the run's domain
     (``env`` from private_ros_env), that waits for ``expected_nodes`` (and, when ``recorded``,
     for the recorder's readiness), starts the sim and sees the recorder go quiet at the end. Its
     ``node`` may host more subscriptions (probes). ``namespace``: the network namespace of the
-    emulated host it joins (its DDS sockets are made there)."""
+    emulated host it joins (its DDS sockets are made there); ``robot_namespace``: a fleet robot's
+    ROS namespace, whose nodes, recorder and clock it waits for and starts."""
     # rcl reads the discovery range (and Fast DDS its transports) from the environment at init;
     # the domain id is passed explicitly.
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     from .supervisor import Supervisor
     with _environment_for_init(env, ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTDDS_BUILTIN_TRANSPORTS")), \
             (inside_namespace(namespace) if namespace else nullcontext()):
-        return Supervisor(expected_nodes, recorded, domain_id=int(env["ROS_DOMAIN_ID"]), watch_clock=watch_clock)
+        return Supervisor(expected_nodes, recorded, domain_id=int(env["ROS_DOMAIN_ID"]), watch_clock=watch_clock,
+                          namespace=robot_namespace)
 
 
 @contextmanager

@@ -107,8 +107,7 @@ def report_from_bag(bag_dir: Path, out: Path, scenario=None, run_info: dict | No
         (bag_dir / RUN_INFO_FILE).write_text(json.dumps(info, indent=2, sort_keys=True, default=str))
     else:
         info = read_run_info(bag_dir)
-    from .bag import read_messages
-    messages = read_messages(bag_dir, None)
+    messages = robot_topics(bag_dir, info)
     record = record_from_messages(messages, _feedback_of(info))
     recording = recording_summary(bag_dir, simulator_counts(messages))
     rate_hz = info["scenario"].get("controller", {}).get("rate_hz")
@@ -181,9 +180,21 @@ def read_run_info(bag_dir: Path) -> dict:
 
 def record_from_bag(bag_dir: Path, info: dict | None = None) -> RunRecord:
     """The RunRecord of a recorded run, on the feedback its scenario used."""
-    from .bag import read_messages
     info = read_run_info(bag_dir) if info is None else info
-    return record_from_messages(read_messages(Path(bag_dir), None), _feedback_of(info))
+    return record_from_messages(robot_topics(bag_dir, info), _feedback_of(info))
+
+
+def robot_topics(bag_dir: Path, info: dict) -> dict[str, list]:
+    """The bag's messages by topic, as one robot's graph names them: a fleet robot's bag
+    (run info ``namespace`` '/robot_1') holds /robot_1/odom, read here as /odom; the shared
+    reader network (/zigbee/rssi) keeps its name."""
+    from .bag import read_messages
+    messages = read_messages(Path(bag_dir), None)
+    prefix = info.get("run", {}).get("namespace", "").rstrip("/")
+    if not prefix:
+        return messages
+    return {(topic[len(prefix):] if topic.startswith(prefix + "/") else topic): value
+            for topic, value in messages.items()}
 
 
 def _feedback_of(info: dict) -> str:

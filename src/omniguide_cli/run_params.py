@@ -12,7 +12,7 @@ from typing import Any
 import yaml
 
 from omniguide_core.node_params import validate_node_parameters
-from omniguide_core.platform.params import ParameterError, RobotParams, load_ros_params
+from omniguide_core.platform.params import FRAME_KEYS, ParameterError, RobotParams, load_robot_params, load_ros_params
 from omniguide_core.scenario.realism import bridge_parameters, simulator_parameters, zigbee_emulator_parameters
 from omniguide_core.scenario.schema import Scenario
 
@@ -26,14 +26,17 @@ RECORDER_MAX_LAG_S = 0.5
 
 
 def _robot_dict(params: RobotParams) -> dict[str, Any]:
-    return dataclasses.asdict(params)
+    """What robot.yaml's '/**' section gives every node: the platform and the frame names."""
+    frames = {key: value for key, value in load_ros_params(config_dir() / "robot.yaml", "omniguide_robot").items()
+              if key in FRAME_KEYS}
+    return {**dataclasses.asdict(params), **frames}
 
 
 def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict[str, dict[str, Any]]:
     """ros__parameters for every node of the graph, from config/ and the scenario (its realism
     keys too: the drawn robot, encoders and radio floor, as ``simulate_on_plant`` draws them)."""
     cfg = config_dir()
-    nominal = RobotParams.from_mapping(load_ros_params(cfg / "robot.yaml", "omniguide_robot"))
+    nominal = load_robot_params(cfg / "robot.yaml")
     true_plant = scenario.robot_params_true(nominal)
     gains = scenario.controller_gains()
     ctrl = scenario.controller

@@ -27,20 +27,31 @@ LOOP_TOPICS = ["/clock", "/sim/wheel_states", "/sim/ground_truth", "/sim/motor_v
 PROGRESS_TOPIC = "/recorder/progress"
 
 
+def namespace_ros_args(namespace: str) -> list[str]:
+    """The remappings that put a node in a fleet robot's ``namespace`` ('/robot_1'): its relative
+    names, and /clock (each robot's lockstep simulator is a clock of its own). [] for '' or '/'."""
+    namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    return ["-r", f"__ns:={namespace}", "-r", f"/clock:={namespace}/clock"] if namespace else []
+
+
 class Supervisor:
     def __init__(self, expected_nodes: list[str], recorded: bool, domain_id: int | None = None,
-                 watch_clock: bool = True) -> None:
+                 watch_clock: bool = True, namespace: str = "") -> None:
+        """``namespace``: a fleet robot's ('/robot_1'): the nodes, the recorder and the clock waited
+        for are that robot's."""
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id,
+        ros_args = namespace_ros_args(namespace)
+        rclpy.init(args=["--ros-args", *ros_args] if ros_args else None, context=self.context, domain_id=domain_id,
                    signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node("omniguide_supervisor", context=self.context)
-        self.expected_nodes = expected_nodes
+        prefix = self.node.get_namespace().rstrip("/")
+        self.expected_nodes = [f"{prefix}/{name}" for name in expected_nodes]
         self.recorded = recorded
         self.progress_s: float | None = None
         self.progress_wall: float | None = None
         self.clock_s: float | None = None
         if recorded:
-            self.node.create_subscription(Clock, PROGRESS_TOPIC, self._on_progress, LATCHED)
+            self.node.create_subscription(Clock, PROGRESS_TOPIC.lstrip("/"), self._on_progress, LATCHED)
         elif watch_clock:   # for the progress line only: best effort, so the simulator never waits for it
             self.node.create_subscription(Clock, "/clock", self._on_clock,
                                           QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
@@ -67,7 +78,7 @@ class Supervisor:
         return self.progress_s if self.recorded else self.clock_s
 
     def missing(self) -> list[str]:
-        names = set(self.node.get_node_names())
+        names = {namespace.rstrip("/") + "/" + name for name, namespace in self.node.get_node_names_and_namespaces()}
         missing = [n for n in self.expected_nodes if n not in names]
         if self.recorded and self.progress_s is None:
             missing.append("the recorder's readiness (/recorder/progress)")
@@ -75,7 +86,7 @@ class Supervisor:
 
     def wait_for_nodes(self, timeout: float, check: Callable[[], None]) -> None:
         deadline = time.monotonic() + timeout
-        client = self.node.create_client(Trigger, "/simulator/start")
+        client = self.node.create_client(Trigger, "simulator/start")
         while True:
             check()
             missing = self.missing()

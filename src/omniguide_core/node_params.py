@@ -29,6 +29,7 @@ from omniguide_core.platform.imperfections import (
     imperfection_parameters,
 )
 from omniguide_core.platform.params import (
+    FRAME_KEYS,
     ROBOT_NON_NEGATIVE,
     ROBOT_POSITIVE,
     ROBOT_POSITIVE_INT,
@@ -187,11 +188,14 @@ def _plural(kind: type) -> str:
 
 ROBOT = schema("robot.yaml", dataclasses.asdict(RobotParams()),
                positive=ROBOT_POSITIVE + ROBOT_POSITIVE_INT, non_negative=ROBOT_NON_NEGATIVE)
-KNOWN_TO_EVERY_NODE = frozenset(ROBOT.defaults)
+# tf frame names: "robot_1/" makes robot_1/base_link, robot_1/odom (a fleet's robot; "map" is the
+# floor's, shared). In robot.yaml's '/**' section with the platform, so every node knows it.
+FRAME_NAMES = schema("robot.yaml", {key: "" for key in FRAME_KEYS})
+KNOWN_TO_EVERY_NODE = frozenset(ROBOT.defaults) | frozenset(FRAME_NAMES.defaults)
 
 _IDEAL_PLATFORM = imperfection_parameters(None)
 
-SIMULATOR = ROBOT | schema("simulator.yaml", {
+SIMULATOR = ROBOT | FRAME_NAMES | schema("simulator.yaml", {
     "initial_pose": [0.0, 0.0, 0.0],
     "floor_mu": 0.8,
     "brake_torque_nm": 0.5,   # each wheel's fail-safe brake, applied by the bridge on a watchdog trip
@@ -219,7 +223,7 @@ SIMULATOR = ROBOT | schema("simulator.yaml", {
    checks={"friction_patches": friction_patches_from_flat,
            **{name: check_relative_errors for name in RELATIVE_ERROR_PARAMETERS}})
 
-BRIDGE = ROBOT | schema("bridge.yaml", {
+BRIDGE = ROBOT | FRAME_NAMES | schema("bridge.yaml", {
     "control_rate_hz": 100.0,
     "initial_pose": [0.0, 0.0, 0.0],
     "dead_reckoning": "rk2",
@@ -253,7 +257,7 @@ BRIDGE = ROBOT | schema("bridge.yaml", {
 _GAINS = ControllerGains()
 CONTROLLER_TYPES = ("adaptive", "backstepping", "kinematic")
 FEEDBACKS = ("odom", "fused", "truth")
-CONTROLLER = ROBOT | schema("controller.yaml", {
+CONTROLLER = ROBOT | FRAME_NAMES | schema("controller.yaml", {
     "controller_type": "adaptive",
     "feedback": "fused",
     "rate_hz": _GAINS.rate_hz,
@@ -336,7 +340,7 @@ LOCALIZER = _ENABLED | _LAYOUT | schema("localization.yaml", {
    non_negative=("init_goal_lead_s", "init_settle_s", "init_publish_lead_s"))
 
 _FILTER = PoseFilterConfig()
-EKF = _ENABLED | ROBOT | _LAYOUT | schema("localization.yaml", {
+EKF = _ENABLED | ROBOT | FRAME_NAMES | _LAYOUT | schema("localization.yaml", {
     "mode": "tight",                      # loose (/zigbee/pose fixes) | tight (/zigbee/rssi readings)
     "gate_sigma": _FILTER.gate_sigma,
     "zigbee_timeout_s": _FILTER.zigbee_timeout,

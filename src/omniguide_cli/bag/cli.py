@@ -30,7 +30,10 @@ def _cmd_record(args: argparse.Namespace, extra: list[str]) -> int:
         raise BagError("bag record: give either -a/--all or a list of topics")
     exclude = re.compile(args.exclude).search if args.exclude else None
     out = Path(args.output or _default_bag_name())
+    from ..supervisor import namespace_ros_args
+    ros_args = namespace_ros_args(args.namespace)
     with stop_on_signals() as stop, cli_node(args.node_name, use_sim_time=args.use_sim_time,
+                                              args=["--ros-args", *ros_args] if ros_args else None,
                                               unique=not args.exact_node_name) as node:
         recorder = BagRecorder(node, out, None if args.all else args.topics, args.storage,
                                exclude=exclude, include_hidden=args.include_hidden,
@@ -133,6 +136,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="with --progress: announce readiness only once these have matched a publisher")
     p.add_argument("--diagnostics", action="store_true", help="publish the recorder's counts on /diagnostics")
     p.add_argument("--node-name", default="omniguide_bag_record")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="a fleet robot's namespace (/robot_1): the recorder's node, progress and diagnostics "
+                        "go there and it paces on NS/clock (what it records is what -a/-e or the topics say)")
     p.add_argument("--exact-node-name", action="store_true",
                    help="use --node-name as it is (default: with the pid appended)")
     p.set_defaults(func=_cmd_record)

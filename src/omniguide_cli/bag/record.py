@@ -149,6 +149,11 @@ class BagRecorder:
         self._held: list[tuple[object, str, bytes]] = []
         self._closed = False
         self._timers: list = []
+        # As the node resolves them: a fleet robot's recorder (namespace /robot_1, /clock remapped
+        # to /robot_1/clock) paces on its own robot's clock and publishes its progress there.
+        self._progress_source = node.resolve_topic_name(PROGRESS_SOURCE)
+        self._housekeeping = frozenset({"/rosout", "/parameter_events"}) | {
+            node.resolve_topic_name(name.lstrip("/")) for name in HOUSEKEEPING_TOPICS - {"/rosout", "/parameter_events"}}
         self.poll()
         # Steady clock: with sim time, node-clock timers would stall until the first /clock.
         steady = RclpyClock(clock_type=ClockType.STEADY_TIME)
@@ -159,13 +164,13 @@ class BagRecorder:
 
             from omniguide_ros.qos import LATCHED
             self._clock_msg = Clock
-            self._progress_pub = node.create_publisher(Clock, PROGRESS_TOPIC, LATCHED)
+            self._progress_pub = node.create_publisher(Clock, PROGRESS_TOPIC.lstrip("/"), LATCHED)
             self._timers.append(node.create_timer(PROGRESS_TIMER_S, self._progress_tick, clock=steady))
         else:
             self.ready = True
         if diagnostics:
             from diagnostic_msgs.msg import DiagnosticArray
-            self._diag_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diag_pub = node.create_publisher(DiagnosticArray, "diagnostics", 10)
             self._timers.append(node.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics, clock=steady))
 
     # -- what is being recorded ---------------------------------------------------------------
@@ -259,9 +264,9 @@ class BagRecorder:
                 return
             if info is not None:
                 self._loss[topic].note(info.get("publication_sequence_number"))
-            if topic == PROGRESS_SOURCE and self._progress_pub is not None:
+            if topic == self._progress_source and self._progress_pub is not None:
                 self._progress_ns = max(self._progress_ns, leading_stamp_ns(data) or 0)
-            if topic not in HOUSEKEEPING_TOPICS:
+            if topic not in self._housekeeping:
                 self._active = True
             stamp = self._clock.now().nanoseconds
             if stamp == 0:

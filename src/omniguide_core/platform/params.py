@@ -252,8 +252,19 @@ def load_ros_params(path: str | Path, node_name: str) -> dict[str, Any]:
     return merged
 
 
+# robot.yaml's '/**' section also names the robot's tf frames (node_params.FRAME_NAMES, a fleet
+# robot's "robot_1/"): every node gets them with the platform, but they are not the platform.
+FRAME_KEYS = ("frame_prefix",)
+
+
+def platform_mapping(params: Mapping[str, Any]) -> dict[str, Any]:
+    """robot.yaml's parameters without its frame names: what RobotParams takes."""
+    return {k: v for k, v in params.items() if k not in FRAME_KEYS}
+
+
 def load_robot_params(path: str | Path, node_name: str = "omniguide_robot") -> RobotParams:
-    return RobotParams.from_mapping(load_ros_params(path, node_name), section=f"{Path(path).name}:{node_name}")
+    return RobotParams.from_mapping(platform_mapping(load_ros_params(path, node_name)),
+                                    section=f"{Path(path).name}:{node_name}")
 
 
 def load_controller_gains(path: str | Path, node_name: str = "controller") -> ControllerGains:

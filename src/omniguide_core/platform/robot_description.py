@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-from omniguide_core.platform.params import ParameterError, RobotParams, load_ros_params
+from omniguide_core.platform.params import ParameterError, RobotParams, load_robot_params, load_ros_params
 
 ROBOT_NAME = "omniguide"
 BASE_LINK = "base_link"
@@ -196,7 +196,7 @@ def platform_urdf(params: RobotParams, tag_height: float = DEFAULT_TAG_HEIGHT) -
 
 def shipped_urdf(config_dir: Path) -> str:
     """The URDF for the shipped config: robot.yaml's platform, localization.yaml's tag height."""
-    params = RobotParams.from_mapping(load_ros_params(Path(config_dir) / "robot.yaml", "omniguide_robot"))
+    params = load_robot_params(Path(config_dir) / "robot.yaml")
     emulator = load_ros_params(Path(config_dir) / "localization.yaml", "zigbee_emulator")
     return platform_urdf(params, float(emulator["tag_height"]))
 
