@@ -1,0 +1,141 @@
+"""A fleet (omniguide_cli.fleet): N robots on one floor, each its own graph under /robot_K, one
+ZigBee emulator serving every robot's tag.
+
+The pure parts (per-robot scenarios and parameters, the recorder's topic filter, the refusals)
+run without ROS. The graph tests run two robots:
+
+a: on dead reckoning, each robot of the fleet gives the one-robot run's metrics exactly (its loop
+   is the one-robot loop, on a clock of its own), its bag holds its own topics only, and its
+   frames are robot_K/odom and robot_K/base_link.
+b: fused, the two robots' tags share the readers: /zigbee/rssi carries both tags, each robot's
+   EKF fuses its own and counts the other's as another tag's, each robot initializes and
+   localizes as well as it does alone.
+
+Measured numbers are printed (pytest -s) with the prefix "[fleet]".
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import graph_helpers as gh  # noqa: E402
+
+from omniguide_cli import fleet  # noqa: E402
+from omniguide_cli.supervisor import namespace_ros_args  # noqa: E402
+
+ODOM_RUN = ("controller.feedback=odom", "duration_s=8", "transient_s=2")
+RUN_TIMEOUT_S = 900.0
+
+
+def report(line: str) -> None:
+    print(f"[fleet] {line}", flush=True)
+
+
+# ------------------------------------------------------------------------------ without ROS
+def test_robot_overrides_are_per_robot_and_refused_when_malformed():
+    assert fleet.parse_robot_overrides(["2:seed=5", "2:initial_pose=[1,0,0]", "1:duration_s=3"], 2) == {
+        2: ["seed=5", "initial_pose=[1,0,0]"], 1: ["duration_s=3"]}
+    for bad in ("seed=5", "3:seed=5", "0:seed=5", "x:seed=5", "2:seed"):
+        with pytest.raises(fleet.FleetError, match="--robot"):
+            fleet.parse_robot_overrides([bad], 2)
+
+
+def test_robot_k_runs_the_scenario_with_seed_plus_k_minus_1_and_its_own_overrides():
+    scenarios = fleet.fleet_scenarios("experiment_line", 3, ["seed=7"], ["3:initial_pose=[1.0,2.0,0.5]"])
+    assert [s.seed for s in scenarios] == [7, 8, 9]
+    assert [list(s.initial_pose) for s in scenarios[:2]] == [list(scenarios[0].initial_pose)] * 2
+    assert list(scenarios[2].initial_pose) == [1.0, 2.0, 0.5]
+    assert fleet.fleet_scenarios("experiment_line", 2, [], ["2:seed=40"])[1].seed == 40
+    with pytest.raises(fleet.FleetError, match="1..16"):
+        fleet.fleet_scenarios("experiment_line", 0)
+
+
+def test_a_robot_recorder_keeps_its_own_topics_and_the_shared_readings_only():
+    command = fleet.robot_recorder_command(Path("/tmp/b"), "/robot_1", fused=True)
+    exclude = re.compile(command[command.index("-e") + 1]).search
+    kept = ["/robot_1/odom", "/robot_1/clock", "/robot_1/diagnostics", "/zigbee/rssi"]
+    dropped = ["/robot_2/odom", "/robot_10/clock", "/diagnostics", "/clock", "/zigbee/rssi_other", "/rosout"]
+    assert [t for t in kept if exclude(t)] == []
+    assert [t for t in dropped if not exclude(t)] == []
+    assert command[command.index("--namespace") + 1] == "/robot_1"
+    ready = command[command.index("--ready-topics") + 1:]
+    assert "/robot_1/clock" in ready and "/robot_1/odometry/filtered" in ready and "/zigbee/rssi" in ready
+    assert not any(t.startswith("/robot_1/zigbee/rssi") for t in ready)
+
+
+def test_a_robots_nodes_get_its_namespace_clock_frames_and_tag(tmp_path):
+    assert namespace_ros_args("/robot_2") == ["-r", "__ns:=/robot_2", "-r", "/clock:=/robot_2/clock"]
+    assert namespace_ros_args("") == namespace_ros_args("/") == []
+    scenarios = fleet.fleet_scenarios("experiment_line", 2)
+    params = [fleet.robot_run_params(k, s, tmp_path / "scenario.yaml", "lockstep")
+              for k, s in enumerate(scenarios, start=1)]
+    assert [p["ekf"]["tag_id"] for p in params] == [0, 1]
+    assert [p["localizer"]["tag_id"] for p in params] == [0, 1]
+    assert {p[n]["frame_prefix"] for p in params[1:] for n in ("simulator", "bridge", "controller", "ekf")} == {"robot_2/"}
+    emulator = fleet.shared_emulator_params(params)
+    base = scenarios[0].seed
+    assert emulator["tags"] == ["robot_1", "robot_2"] and emulator["tag_seeds"] == [base, base + 1]
+    assert emulator["use_sim_time"] is False and emulator["seed"] == params[0]["zigbee_emulator"]["seed"]
+    fleet.write_robot_params_file(tmp_path / "p.yaml", "/robot_2", params[1])
+    document = yaml.safe_load((tmp_path / "p.yaml").read_text())
+    assert list(document) == [f"/robot_2/{n}" for n in fleet.ROBOT_NODES]
+    assert document["/robot_2/simulator"]["ros__parameters"]["frame_prefix"] == "robot_2/"
+
+
+@pytest.mark.parametrize("extra, says", [(["--hosts", "robot,infra"], "--hosts"), (["--no-bag"], "--no-bag"),
+                                         (["--mode", "realtime"], "--mode realtime")])
+def test_a_fleet_refuses_what_only_one_robot_does_in_one_line(tmp_path, extra, says):
+    done = subprocess.run([sys.executable, "-m", "omniguide_cli", "scenario", "run", "experiment_line", "--out",
+                           str(tmp_path), "--robots", "2", *extra], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and says in lines[0] and "--robots" in lines[0], done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------------------------ the graph
+def run_fleet(out: Path, robots: int, overrides) -> dict:
+    with gh.wall_clock_bound(RUN_TIMEOUT_S, f"fleet of {robots} {list(overrides)}"):
+        return fleet.run_fleet("experiment_line", out, robots, list(overrides))
+
+
+def robot_metrics(out: Path, k: int) -> dict:
+    import json
+    return json.loads((out / f"robot_{k}" / "metrics.json").read_text())
+
+
+def bag_of(out: Path, k: int) -> dict:
+    from omniguide_cli.bag import read_messages
+    return read_messages(out / f"robot_{k}" / "bag", None)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_each_robot_of_a_fleet_on_dead_reckoning_is_the_one_robot_run(graph_domain, tmp_path):
+    one = gh.run_graph("experiment_line", tmp_path / "one", list(ODOM_RUN), timeout_s=RUN_TIMEOUT_S)
+    two = run_fleet(tmp_path / "fleet", 2, ODOM_RUN)
+    cost = two["cost"]["per_robot"]
+    report(f"a experiment_line odom 8 s: tracking rms {one['tracking']['rms_cm']!r} one robot / "
+           + " / ".join(f"{r['tracking']['rms_cm']!r}" for r in two["per_robot"].values())
+           + f" fleet; wall {one['run']['wall_s']:.1f} s alone, " + ", ".join(
+               f"{k} {c['wall_s']:.1f} s ({c['cpu_s_per_sim_s']:.2f} CPU s per sim s)" for k, c in cost.items()))
+    for k in (1, 2):
+        alone, in_fleet = one, robot_metrics(tmp_path / "fleet", k)
+        for key in ("mean_cm", "rms_cm", "max_cm", "heading_rms_deg", "n_samples"):
+            assert in_fleet["tracking"][key] == alone["tracking"][key], (k, key)
+        assert in_fleet["localization"]["odom_rms_cm"] == alone["localization"]["odom_rms_cm"]
+        assert in_fleet["bag"]["lost_messages"] == 0 and in_fleet["control"]["missed_periods"] == 0
+        topics = bag_of(tmp_path / "fleet", k)
+        assert all(t.startswith(f"/robot_{k}/") for t in topics), sorted(topics)
+        assert len(topics[f"/robot_{k}/odom"]) == len(topics[f"/robot_{k}/clock"]) == 801
+        _, odom = topics[f"/robot_{k}/odom"][-1]
+        assert (odom.header.frame_id, odom.child_frame_id) == (f"robot_{k}/odom", f"robot_{k}/base_link")
+        _, truth = topics[f"/robot_{k}/sim/ground_truth"][-1]
+        assert (truth.header.frame_id, truth.child_frame_id) == ("map", f"robot_{k}/base_link")
+    assert set(cost) == {"robot_1", "robot_2"} and all(c["cpu_s"] > 0 for c in cost.values())
