@@ -139,3 +139,50 @@ def test_a_each_robot_of_a_fleet_on_dead_reckoning_is_the_one_robot_run(graph_do
         _, truth = topics[f"/robot_{k}/sim/ground_truth"][-1]
         assert (truth.header.frame_id, truth.child_frame_id) == ("map", f"robot_{k}/base_link")
     assert set(cost) == {"robot_1", "robot_2"} and all(c["cpu_s"] > 0 for c in cost.values())
+
+
+FUSED_RUN = ("duration_s=10", "transient_s=2")
+EKF_STATUS = "omniguide_localization: ekf"
+
+
+def rssi_by_tag(topics: dict) -> dict[int, int]:
+    """Readings per tag id on /zigbee/rssi (no tag_id channel: tag 0)."""
+    counts: dict[int, int] = {}
+    for _, msg in topics.get("/zigbee/rssi", []):
+        channels = {c.name: list(c.values) for c in msg.channels}
+        for tag in channels.get("tag_id", [0.0] * len(msg.points)):
+            counts[int(tag)] = counts.get(int(tag), 0) + 1
+    return counts
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph_domain, tmp_path):
+    one = gh.run_graph("experiment_line", tmp_path / "one", list(FUSED_RUN), timeout_s=RUN_TIMEOUT_S)
+    two = run_fleet(tmp_path / "fleet", 2, FUSED_RUN)
+    from omniguide_cli.bag import read_messages
+    alone_rssi = rssi_by_tag(read_messages(tmp_path / "one" / "bag", ["/zigbee/rssi"]))
+    fleet_rssi = {int(k): v for k, v in two["readings_by_tag"].items()}
+    cost = two["cost"]
+    report(f"b experiment_line fused 10 s: fused rms {one['localization']['fused_rms_cm']!r} cm alone / "
+           + " / ".join(f"{r['localization']['fused_rms_cm']!r}" for r in two["per_robot"].values())
+           + f" cm fleet; readings alone {alone_rssi}, fleet {fleet_rssi}; emulator {cost['zigbee_emulator_cpu_s']} CPU s; "
+           + ", ".join(f"{k} {c['cpu_s_per_sim_s']:.2f} CPU s per sim s {c['cpu_s_by_node']}" for k, c in cost["per_robot"].items()))
+    assert set(fleet_rssi) == {0, 1}
+    for k in (1, 2):
+        metrics = robot_metrics(tmp_path / "fleet", k)
+        topics = bag_of(tmp_path / "fleet", k)
+        assert rssi_by_tag(topics) == fleet_rssi, k           # every robot's recorder hears the one network
+        ekf = gh.diagnostic_values(topics[f"/robot_{k}/diagnostics"], EKF_STATUS)
+        other = 2 - k
+        other_messages = sum(1 for _, msg in topics["/zigbee/rssi"]
+                             if int({c.name: list(c.values) for c in msg.channels}["tag_id"][0]) == other)
+        assert int(ekf["other_tag_messages"]) == pytest.approx(other_messages, abs=2), (k, ekf)
+        assert metrics["bag"]["lost_messages"] == 0 and metrics["control"]["missed_periods"] == 0
+        assert metrics["localization"]["init_error_cm"] < 25.0, metrics["localization"]
+        assert metrics["localization"]["fused_rms_cm"] < one["localization"]["fused_rms_cm"] + 3.0
+        _, fused = topics[f"/robot_{k}/odometry/filtered"][-1]
+        assert (fused.header.frame_id, fused.child_frame_id) == ("map", f"robot_{k}/base_link")
+    # Tag 0 draws what the one-robot emulator drew: as many readings (its route may differ by the
+    # late readings' few millimetres, which moves no reading across the sensitivity).
+    assert fleet_rssi[0] == alone_rssi[0]

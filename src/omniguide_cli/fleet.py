@@ -259,7 +259,7 @@ def fleet_report(out: Path, scenarios, namespaces, robot_params, wall_s, cpu_s, 
 
 def robot_summary(metrics: dict) -> dict:
     """What the fleet's metrics keep of one robot's: its errors and its bag's losses."""
-    summary = {key: metrics.get(key) for key in ("tracking", "localization", "initialization", "control")}
+    summary = {key: metrics.get(key) for key in ("tracking", "localization", "control")}
     summary["bag"] = {"lost_messages": metrics.get("bag", {}).get("lost_messages")}
     return summary
 
