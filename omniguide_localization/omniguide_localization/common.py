@@ -19,11 +19,17 @@ from omniguide_ros.runtime import ConfigError
 
 # The initial pose is state, not a stream: a node that starts (or subscribes) late still gets it.
 
+# Topic names: relative, so that `--ros-args -r __ns:=/robot_1` moves a node into its robot's graph
+# (in the root namespace each resolves to the absolute name it always had: "/zigbee/pose" ...),
+# but for /zigbee/rssi, the reader network every robot of a floor shares (one emulator, its
+# messages told apart by their tag_id channel).
 RSSI_TOPIC = "/zigbee/rssi"
-FIX_TOPIC = "/zigbee/pose"
-INITIAL_POSE_TOPIC = "/localization/initial_pose"
+FIX_TOPIC = "zigbee/pose"
+INITIAL_POSE_TOPIC = "localization/initial_pose"
+DIAGNOSTICS_TOPIC = "diagnostics"
 RSSI_CHANNEL = "rssi_dbm"
 ID_CHANNEL = "reader_id"
+TAG_CHANNEL = "tag_id"          # the tag's index in the emulator's tags; a message without it is tag 0
 
 # A position fix says nothing about the heading: its yaw variance in the 6x6 covariance [rad^2].
 UNKNOWN_VARIANCE = 1e6
@@ -55,22 +61,40 @@ class Layout:
 # /zigbee/rssi: sensor_msgs/PointCloud, one point per reader that reported
 # --------------------------------------------------------------------------------------------
 
-def make_rssi_cloud(stamp, readers: np.ndarray, readings: Sequence[tuple[int, float]]) -> PointCloud:
-    """The readings of one stamp: points = the reporting readers' positions, channels rssi_dbm
-    and reader_id (the reader's index in the layout)."""
+def make_rssi_cloud(stamp, readers: np.ndarray, readings: Sequence[tuple[int, float]], tag_id: int = 0) -> PointCloud:
+    """The readings of one stamp of one tag: points = the reporting readers' positions, channels
+    rssi_dbm, reader_id (the reader's index in the layout) and tag_id (the tag's index, one value
+    per point)."""
     msg = PointCloud()
     msg.header.stamp = stamp
     msg.header.frame_id = "map"
     msg.points = [Point32(x=float(readers[i][0]), y=float(readers[i][1]), z=float(readers[i][2])) for i, _ in readings]
     msg.channels = [ChannelFloat32(name=RSSI_CHANNEL, values=[float(r) for _, r in readings]),
-                    ChannelFloat32(name=ID_CHANNEL, values=[float(i) for i, _ in readings])]
+                    ChannelFloat32(name=ID_CHANNEL, values=[float(i) for i, _ in readings]),
+                    ChannelFloat32(name=TAG_CHANNEL, values=[float(tag_id)] * len(readings))]
     return msg
+
+
+def rssi_cloud_tag(msg: PointCloud) -> int | None:
+    """The tag of a /zigbee/rssi message: its tag_id channel's value (one per point, all the same
+    non-negative integer); 0 without a tag_id channel (a bag from before tags), or with an empty
+    one on an empty message; None when the channel is malformed (parse_rssi_cloud rejects it)."""
+    values = next((list(c.values) for c in msg.channels if c.name == TAG_CHANNEL), None)
+    if values is None or (not values and not msg.points):
+        return 0
+    if len(values) != len(msg.points):
+        return None
+    first = values[0]
+    if not math.isfinite(first) or first != int(first) or first < 0 or any(v != first for v in values):
+        return None
+    return int(first)
 
 
 def parse_rssi_cloud(msg: PointCloud, layout: Layout) -> tuple[list[tuple[int, float]], dict[str, int]]:
     """Valid (reader index, RSSI dBm) pairs of a /zigbee/rssi message, and the rejections by reason.
 
-    A malformed message (missing channel, lengths that disagree) is rejected whole; otherwise each
+    A malformed message (missing channel, lengths that disagree, a tag_id channel that is not one
+    non-negative integer per point: :func:`rssi_cloud_tag`) is rejected whole; otherwise each
     reading is checked on its own: an id that is not an integer index of the layout, a point that is
     not where that reader is, a non-finite or impossible RSSI.
     """
@@ -78,7 +102,8 @@ def parse_rssi_cloud(msg: PointCloud, layout: Layout) -> tuple[list[tuple[int, f
     channels = {c.name: list(c.values) for c in msg.channels}
     n = len(msg.points)
     if RSSI_CHANNEL not in channels or ID_CHANNEL not in channels or \
-            len(channels[RSSI_CHANNEL]) != n or len(channels[ID_CHANNEL]) != n or msg.header.frame_id not in ("map", ""):
+            len(channels[RSSI_CHANNEL]) != n or len(channels[ID_CHANNEL]) != n or msg.header.frame_id not in ("map", "") \
+            or rssi_cloud_tag(msg) is None:
         return [], {"malformed_message": 1}
     valid: list[tuple[int, float]] = []
     seen: set[int] = set()
