@@ -43,6 +43,11 @@ zigbee_emulator:
     shadowing_correlation_m: 0.0 # > 0: the shadowing is a fixed field over the floor per reader, this correlation distance [m]
     fast_fading_db: 0.0          # per reading, on top of the field [dB, std]
     reader_bias_db: [0.0]        # each reader's offset against the calibration [dB], one per reader or one for all
+    # The tags this reader network hears (a fleet: one emulator in the root namespace for every robot).
+    # "" = the robot of the emulator's own namespace (sim/ground_truth); robot_1 = /robot_1/sim/ground_truth.
+    # Tag k's readings carry tag_id k; the radio floor above is the site's, shared by every tag.
+    tags: [""]
+    tag_seeds: [-1]              # each tag's per-reading seed, one per tag; [-1] = seed + the tag's index
 
 localizer:
   ros__parameters:
@@ -52,7 +57,8 @@ localizer:
     reader_position_tolerance_m: 0.05   # a reading's point must be this close to its reader
     goal_speed_mps: 0.2          # the controller's, per run: the initialization move's duration
     goal_accel_mps2: 0.1
-    odom_topic: /odom            # read while initializing
+    odom_topic: odom             # read while initializing (relative: the robot's namespace's)
+    tag_id: 0                    # this robot's tag (its index in the emulator's tags): other tags' readings are ignored
     window_size: 5               # readings per reader averaged into one /zigbee/pose fix (2.9): 1 s at 5 Hz
     window_max_span_s: 2.0
     auto_initialize: true        # 2.3.3.5 at start; again on /localizer/initialize
@@ -102,3 +108,4 @@ ekf:
     slip_confirm_s: 0.03
     slip_residual_confirm_s: 0.3
     wheel_cmd_timeout_s: 0.1     # config/bridge.yaml's watchdog: an older /wheel_cmd means 0 V (the run's, per run)
+    tag_id: 0                    # this robot's tag (its index in the emulator's tags): other tags' readings are ignored

@@ -71,6 +71,7 @@ from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
 from .common import (
+    DIAGNOSTICS_TOPIC,
     FIX_TOPIC,
     INITIAL_POSE_TOPIC,
     LATCHED,
@@ -82,6 +83,7 @@ from .common import (
     add_counts,
     make_diagnostics,
     parse_rssi_cloud,
+    rssi_cloud_tag,
 )
 
 SCHEMA = EKF
@@ -97,7 +99,9 @@ class EkfNode(Node):
         self.p = p
         self.counters: dict[str, int] = {"periods": 0, "resends": 0, "late_wheel_states": 0, "resets": 0,
                                          "measurements_before_init": 0, "wheel_slips": 0,
-                                         "stale_wheel_cmd_periods": 0}
+                                         "stale_wheel_cmd_periods": 0, "other_tag_messages": 0}
+        # frame_prefix: robot.yaml's (FRAME_NAMES), "" = the single robot's frames; "map" is the floor's, unprefixed
+        self.base_frame = p.get("frame_prefix", "") + "base_link"
         self.rejected: dict[str, int] = {}
         if not p["enabled"]:
             self.get_logger().info("ekf disabled (enabled: false)")
@@ -132,17 +136,17 @@ class EkfNode(Node):
         self.reported_slip = False
         self.status_mode = STATUS_UNINITIALIZED if not self.initialized else STATUS_OK
 
-        self.pub_odom = self.create_publisher(Odometry, "/odometry/filtered", RELIABLE)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "/wheel_states", self.on_wheel_states, RELIABLE)
-        self.create_subscription(JointState, "/wheel_cmd", self.on_wheel_cmd, RELIABLE)
+        self.pub_odom = self.create_publisher(Odometry, "odometry/filtered", RELIABLE)
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.create_subscription(JointState, "wheel_states", self.on_wheel_states, RELIABLE)
+        self.create_subscription(JointState, "wheel_cmd", self.on_wheel_cmd, RELIABLE)
         if p["mode"] == "loose":
             self.create_subscription(PoseWithCovarianceStamped, FIX_TOPIC, self.on_fix, RELIABLE)
         else:
             self.create_subscription(PointCloud, RSSI_TOPIC, self.on_rssi, RELIABLE)
         self.create_subscription(PoseWithCovarianceStamped, INITIAL_POSE_TOPIC, self.on_initial_pose, LATCHED)
-        self.create_subscription(PoseWithCovarianceStamped, "/initialpose", self.on_rviz_initial_pose, 10)
-        self.create_service(Trigger, "/ekf/reset", self.on_reset)
+        self.create_subscription(PoseWithCovarianceStamped, "initialpose", self.on_rviz_initial_pose, 10)
+        self.create_service(Trigger, "ekf/reset", self.on_reset)
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(
             f"ekf ready: mode {p['mode']}, gate {p['gate_sigma']:g} sigma, zigbee timeout {p['zigbee_timeout_s']:g} s, "
@@ -185,7 +189,7 @@ class EkfNode(Node):
         self.last_omega = omega
         self.counters["periods"] += 1
         velocity = world_velocity_from_wheel_speeds(pose[2], omega, self.params)
-        self.last_output = make_odometry(msg.header.stamp, "map", "base_link", pose, velocity, pose_cov=covariance,
+        self.last_output = make_odometry(msg.header.stamp, "map", self.base_frame, pose, velocity, pose_cov=covariance,
                                          twist_cov=body_twist_covariance(omega, self.params, self.config))
         self.pub_odom.publish(self.last_output)
         self.watch_status(stamp)
@@ -271,6 +275,13 @@ class EkfNode(Node):
         self.filter.add(stamp, lambda f: f.update_position_fix(xy, covariance, stamp))
 
     def on_rssi(self, msg: PointCloud) -> None:
+        # Another robot's tag (the reader network is shared): not ours, neither fused nor a rejection,
+        # and before the stamp check (that robot's sim time is not this one's). A malformed tag_id
+        # (None) goes on to parse_rssi_cloud, which rejects it.
+        tag = rssi_cloud_tag(msg)
+        if tag is not None and tag != self.p["tag_id"]:
+            self.counters["other_tag_messages"] += 1
+            return
         stamp = time_to_sec(msg.header.stamp)
         # a reading far ahead would wait for its period, never fused
         if self._refuse_bad_stamp(stamp, RSSI_TOPIC, "rssi_stamp"):

@@ -49,6 +49,7 @@ from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
 from .common import (
+    DIAGNOSTICS_TOPIC,
     ERROR,
     FIX_TOPIC,
     INITIAL_POSE_TOPIC,
@@ -63,6 +64,7 @@ from .common import (
     make_fix_message,
     make_pose_with_covariance,
     parse_rssi_cloud,
+    rssi_cloud_tag,
 )
 
 SCHEMA = LOCALIZER
@@ -75,7 +77,9 @@ class LocalizerNode(Node):
         p = declare_and_read(self, SCHEMA)
         self.p = p
         self.counters: dict[str, int] = {"messages": 0, "readings": 0, "fixes": 0, "init_attempts": 0,
-                                         "init_done": 0, "init_failed": 0}
+                                         "init_done": 0, "init_failed": 0, "other_tag_messages": 0}
+        # frame_prefix: robot.yaml's (FRAME_NAMES), "" = the single robot's frames
+        self.base_frame = p.get("frame_prefix", "") + "base_link"
         self.rejected: dict[str, int] = {}
         self.no_fix: dict[str, int] = {}
         if not p["enabled"]:
@@ -97,12 +101,12 @@ class LocalizerNode(Node):
         self.last_init: dict | None = None
 
         self.pub_fix = self.create_publisher(PoseWithCovarianceStamped, FIX_TOPIC, RELIABLE)
-        self.pub_goal = self.create_publisher(PoseStamped, "/goal_pose", RELIABLE)
+        self.pub_goal = self.create_publisher(PoseStamped, "goal_pose", RELIABLE)
         self.pub_initial = self.create_publisher(PoseWithCovarianceStamped, INITIAL_POSE_TOPIC, LATCHED)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(PointCloud, RSSI_TOPIC, self.on_rssi, RELIABLE)
-        self.odom_subscription = None      # only while initializing: /odom is a 100 Hz stream
-        self.create_service(Trigger, "/localizer/initialize", self.on_initialize)
+        self.odom_subscription = None      # only while initializing: odom is a 100 Hz stream
+        self.create_service(Trigger, "localizer/initialize", self.on_initialize)
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(f"localizer ready: {self.layout.describe()}; window {p['window_size']}, "
                                f"auto_initialize {p['auto_initialize']}")
@@ -119,6 +123,13 @@ class LocalizerNode(Node):
 
     # -- input ------------------------------------------------------------------------------
     def on_rssi(self, msg: PointCloud) -> None:
+        # Another robot's tag (the reader network is shared): not ours, neither used nor a rejection,
+        # and before the stamp checks (that robot's sim time is not this one's). A malformed tag_id
+        # (None) goes on to parse_rssi_cloud, which rejects it.
+        tag = rssi_cloud_tag(msg)
+        if tag is not None and tag != self.p["tag_id"]:
+            self.counters["other_tag_messages"] += 1
+            return
         stamp = time_to_sec(msg.header.stamp)
         try:   # a stamp far ahead would put every later reading out of order: no fix, no initialization
             check_stamp(stamp, clock_now_s(self))
@@ -235,7 +246,7 @@ class LocalizerNode(Node):
     def publish_goal(self, event: GoalEvent) -> None:
         goal = PoseStamped()
         goal.header.stamp = sec_to_time(event.t_start)
-        goal.header.frame_id = "base_link"   # relative to the robot: the controller composes it
+        goal.header.frame_id = self.base_frame   # relative to the robot: the controller composes it
         goal.pose = pose_to_msg(event.relative)
         self.pub_goal.publish(goal)
         self.state = "moving"

@@ -340,3 +340,22 @@ def test_one_reader_in_view_corrects_the_drift_a_fix_could_not(context, launch, 
     assert np.mean(error[last]) < 0.65 * np.mean(dead_reckoning[last])
     final = diagnostics[-1]
     assert int(final["accepted_rssi"]) > 100 and final["message"] == "ok"
+
+
+def test_readings_of_another_tag_are_ignored_and_counted_not_rejected(context, launch, tools):
+    """An EKF of tag_id 1 on the shared reader network: the test's readings carry no tag_id
+    channel (tag 0), so none is fused (predict-only after the ZigBee timeout) and each message is
+    counted in other_tag_messages, none as a rejection."""
+    duration = 4.0
+    outputs, _, diagnostics = drive_ekf(context, launch, tools, "ekf_tag_1", TWIST, START, duration,
+                                        active=lambda t: (0, 1, 2), extra_params={"tag_id": 1})
+    schedule = ReadingSchedule([5.0] * 3, stagger=True)
+    cloud_stamps = [k * PERIOD for k in range(int(round(duration / PERIOD))) if schedule.due(k * PERIOD)]
+    final = diagnostics[-1]
+    # every cloud published before the last diagnostics' period (0.5 s of slack for the executor's order)
+    published_by = sum(1 for t in cloud_stamps if t <= final["stamp"] - 0.5)
+    assert published_by <= int(final["other_tag_messages"]) <= len(cloud_stamps) == 60
+    assert not [k for k in final if k.startswith("rejected_")], final
+    assert int(final.get("accepted_rssi", 0)) == 0
+    assert final["message"] == "predict-only (zigbee timeout)"
+    assert len(outputs) == int(round(duration / PERIOD))

@@ -108,3 +108,14 @@ def test_readings_are_integer_dbm_at_the_readers_positions_around_the_law(runs):
 def test_the_same_seed_gives_the_same_readings(runs):
     assert runs["/a"] == runs["/b"]
     assert [r for _, _, r, _, _ in runs["/a"]] != [r for _, _, r, _, _ in runs["/c"]]
+
+
+def test_tag_0_of_a_two_tag_emulator_gives_the_one_tag_readings(runs, context, launch, tools):
+    """tags ["", "robot_2"]: tag 0 rides on this namespace's sim/ground_truth with the run's seed and
+    draws exactly what the one-tag emulator of run /a drew (robot_2's ground truth stays silent)."""
+    node = launch("zigbee_emulator", "emulator_tags", params(11, outages=[1.0, 1.0, 1.4], tags=["", "robot_2"],
+                                                              tag_seeds=[-1]),
+                  remaps=["/sim/ground_truth:=/t/sim/ground_truth", "/zigbee/rssi:=/t/zigbee/rssi"])
+    assert drive(context, tools, "/t") == runs["/a"]
+    assert node.stop() == 0, node.text()[-2000:]
+    assert "1: robot_2 on /robot_2/sim/ground_truth, seed 12" in node.text()

@@ -20,6 +20,7 @@ from typing import Any, Callable, Mapping
 
 from omniguide_core.localization.ekf_config import PoseFilterConfig
 from omniguide_core.localization.radio import SENSITIVITY_DBM
+from omniguide_core.localization.tag_radios import check_tag_seeds, check_tags
 from omniguide_core.platform.imperfections import (
     PER_WHEEL_PARAMETERS,
     RELATIVE_ERROR_PARAMETERS,
@@ -312,8 +313,14 @@ ZIGBEE_EMULATOR = _ENABLED | schema("localization.yaml", {
     "shadowing_correlation_m": 0.0,  # > 0: shadowing_db is a fixed field over the floor per reader (seeded)
     "fast_fading_db": 0.0,           # per reading, on top
     "reader_bias_db": [0.0],         # per reader (or one for all) [dB]
+    # The tags this reader network hears (omniguide_core.localization.tag_radios): "" = the robot of
+    # the emulator's own namespace, else a robot's namespace (robot_1: /robot_1/sim/ground_truth);
+    # tag k's readings carry tag_id k. The environment above is the site's, shared by every tag.
+    "tags": [""],
+    "tag_seeds": [-1],               # each tag's per-reading seed, one per tag; -1 = seed + the tag's index
 }, positive=("rate_hz", "default_true_n"),
-   non_negative=("shadowing_db", "dropout_prob", "outlier_prob", "seed", "shadowing_correlation_m", "fast_fading_db"))
+   non_negative=("shadowing_db", "dropout_prob", "outlier_prob", "seed", "shadowing_correlation_m", "fast_fading_db"),
+   checks={"tags": check_tags, "tag_seeds": check_tag_seeds})
 
 LOCALIZER = _ENABLED | _LAYOUT | schema("localization.yaml", {
     "window_size": 5,               # readings per reader averaged into one fix (2.9)
@@ -330,10 +337,11 @@ LOCALIZER = _ENABLED | _LAYOUT | schema("localization.yaml", {
     "init_max_attempts": 3,         # after a failed attempt, start over at most this many times in all
     "goal_speed_mps": 0.2,          # the controller's goal_speed_mps / goal_accel_mps2: the move's duration
     "goal_accel_mps2": 0.1,
-    "odom_topic": "/odom",
+    "odom_topic": "odom",           # relative: the robot's namespace's
+    "tag_id": 0,                    # the robot's tag: /zigbee/rssi messages of another tag are ignored (counted)
 }, positive=("window_size", "window_max_span_s", "init_samples", "init_move_distance_m", "init_collect_timeout_s",
              "goal_speed_mps", "goal_accel_mps2", "init_max_attempts"),
-   non_negative=("init_goal_lead_s", "init_settle_s", "init_publish_lead_s"))
+   non_negative=("init_goal_lead_s", "init_settle_s", "init_publish_lead_s", "tag_id"))
 
 _FILTER = PoseFilterConfig()
 EKF = _ENABLED | ROBOT | _LAYOUT | schema("localization.yaml", {
@@ -363,12 +371,13 @@ EKF = _ENABLED | ROBOT | _LAYOUT | schema("localization.yaml", {
     "slip_confirm_s": 0.03,
     "slip_residual_confirm_s": 0.3,
     "wheel_cmd_timeout_s": 0.1,      # the bridge's watchdog_timeout_ms: an older /wheel_cmd means 0 V (per run)
+    "tag_id": 0,                     # the robot's tag: /zigbee/rssi messages of another tag are ignored (counted)
 }, positive=("zigbee_timeout_s", "gate_sigma", "history_s", "max_position_std", "max_heading_std",
              "initial_std_guess", "control_rate_hz", "slip_window_s", "slip_accel_margin", "slip_residual", "slip_confirm_s",
              "slip_residual_confirm_s", "wheel_cmd_timeout_s"),
    non_negative=("wheel_noise_floor", "wheel_noise_slope", "process_noise_floor", "initial_position_std_min_m",
                  "initial_heading_std_min_rad", "fix_delay_s", "rssi_delay_s", "output_smoothing_s",
-                 "slip_withheld_std"),
+                 "slip_withheld_std", "tag_id"),
    choices={"mode": ("loose", "tight")},
    lengths={"initial_pose_guess": 3, "initial_std_guess": 3, "process_noise_floor": 3})
 
