@@ -32,6 +32,10 @@ last rolling wheel speeds and grows its covariance by the wheel motion it withho
 it) slip detection is off, and /diagnostics says that. A /wheel_cmd older than ``wheel_cmd_timeout_s``
 (the bridge's watchdog: past it the bridge has put every motor at 0 V) is not what drives the
 wheels: the detector is given 0 V, and the periods are counted (stale_wheel_cmd_periods).
+
+A fleet: topic names are relative (``-r __ns:=/robot_1`` moves them) but /zigbee/rssi, the floor's
+one reader network; a reading of a tag other than ``tag_id`` is another robot's, ignored and
+counted (other_tag_messages), not a rejection. The output's child frame is frame_prefix + base_link.
 """
 from __future__ import annotations
 

@@ -19,6 +19,10 @@ the EKF and the controller both act on it at that same sim-time period.
 Bad input never makes a pose: malformed messages, unknown reader ids, readings away from their
 reader, NaN, fewer than three readers, collinear geometry, a move the fixes did not see are all
 counted by reason and reported on /diagnostics.
+
+A fleet: topic names are relative (``-r __ns:=/robot_1`` moves them) but /zigbee/rssi, the floor's
+one reader network; a message of a tag other than ``tag_id`` is another robot's, ignored and
+counted (other_tag_messages), not a rejection. The goal's frame is frame_prefix + base_link.
 """
 from __future__ import annotations
 
