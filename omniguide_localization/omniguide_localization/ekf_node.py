@@ -105,7 +105,7 @@ class EkfNode(Node):
                                          "measurements_before_init": 0, "wheel_slips": 0,
                                          "stale_wheel_cmd_periods": 0, "other_tag_messages": 0}
         # frame_prefix: robot.yaml's (FRAME_NAMES), "" = the single robot's frames; "map" is the floor's, unprefixed
-        self.base_frame = p.get("frame_prefix", "") + "base_link"
+        self.base_frame = p["frame_prefix"] + "base_link"
         self.rejected: dict[str, int] = {}
         if not p["enabled"]:
             self.get_logger().info("ekf disabled (enabled: false)")

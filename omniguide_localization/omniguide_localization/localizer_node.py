@@ -83,7 +83,7 @@ class LocalizerNode(Node):
         self.counters: dict[str, int] = {"messages": 0, "readings": 0, "fixes": 0, "init_attempts": 0,
                                          "init_done": 0, "init_failed": 0, "other_tag_messages": 0}
         # frame_prefix: robot.yaml's (FRAME_NAMES), "" = the single robot's frames
-        self.base_frame = p.get("frame_prefix", "") + "base_link"
+        self.base_frame = p["frame_prefix"] + "base_link"
         self.rejected: dict[str, int] = {}
         self.no_fix: dict[str, int] = {}
         if not p["enabled"]:

@@ -91,7 +91,7 @@ def robot_run_params(k: int, scenario: Scenario, scenario_file: Path, mode: str)
     if mode == "lockstep":
         relax_watchdog_for_lockstep(params)
     pace_by_recorder(params, mode, recorded=True)
-    for name in ("simulator", "bridge", "controller", "ekf"):
+    for name in ROBOT_NODES:
         params[name]["frame_prefix"] = f"robot_{k}/"
     for name in ("localizer", "ekf"):
         params[name]["tag_id"] = k - 1

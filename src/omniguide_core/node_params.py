@@ -326,7 +326,7 @@ ZIGBEE_EMULATOR = _ENABLED | schema("localization.yaml", {
    non_negative=("shadowing_db", "dropout_prob", "outlier_prob", "seed", "shadowing_correlation_m", "fast_fading_db"),
    checks={"tags": check_tags, "tag_seeds": check_tag_seeds})
 
-LOCALIZER = _ENABLED | _LAYOUT | schema("localization.yaml", {
+LOCALIZER = _ENABLED | FRAME_NAMES | _LAYOUT | schema("localization.yaml", {
     "window_size": 5,               # readings per reader averaged into one fix (2.9)
     "window_max_span_s": 2.0,       # a window closes after this long even if a reader stayed silent
     "auto_initialize": True,        # run 2.3.3.5 at start

@@ -11,6 +11,7 @@ import numpy as np
 from omniguide_core.localization.initialization import MoveRequest, initialization_time_bound
 from omniguide_core.localization.reader_table import CALIBRATION_ROW, calibrations_for, reader_rows
 from omniguide_core.localization.validation import LocalizationError
+from omniguide_core.platform.params import FRAME_KEYS
 
 # --------------------------------------------------------------------------------------------
 # Run parameters of the three localization nodes (for the orchestrator)
@@ -75,7 +76,8 @@ def localization_run_params(config_dir: str | Path, scenario, robot: dict, goal_
     for key in ("tag_height",):
         layout[key] = float(emulator.get(key, 1.0))
     localizer = {**load_ros_params(path, "localizer"), **calibration, **layout, "enabled": True,
-                 "goal_speed_mps": float(goal_speed_mps), "goal_accel_mps2": float(goal_accel_mps2)}
+                 "goal_speed_mps": float(goal_speed_mps), "goal_accel_mps2": float(goal_accel_mps2),
+                 **{key: robot[key] for key in FRAME_KEYS if key in robot}}   # its goals' base_link
     ekf = {**robot, **load_ros_params(path, "ekf"), **load_ros_params(calibration_path, "ekf"), **layout,
            "enabled": True}
     extra = 0.0
