@@ -142,7 +142,11 @@ def test_a_each_robot_of_a_fleet_on_dead_reckoning_is_the_one_robot_run(graph_do
 
 
 FUSED_RUN = ("duration_s=10", "transient_s=2")
+# Robot 2 starts 2.5 m from robot 1 on a line of its own: an EKF fusing the other tag would be
+# metres off.
+ROBOT_2_ELSEWHERE = ("2:initial_pose=[1.0,3.0,0.0]", "2:trajectory.start=[1.0,3.0]")
 EKF_STATUS = "omniguide_localization: ekf"
+FUSED_RMS_BOUND_CM = 12.0   # measured 8.98 (robot 1, as alone) and 5.09 cm (robot 2)
 
 
 def rssi_by_tag(topics: dict) -> dict[int, int]:
@@ -159,7 +163,8 @@ def rssi_by_tag(topics: dict) -> dict[int, int]:
 @pytest.mark.slow
 def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph_domain, tmp_path):
     one = gh.run_graph("experiment_line", tmp_path / "one", list(FUSED_RUN), timeout_s=RUN_TIMEOUT_S)
-    two = run_fleet(tmp_path / "fleet", 2, FUSED_RUN)
+    with gh.wall_clock_bound(RUN_TIMEOUT_S, "fused fleet of 2"):
+        two = fleet.run_fleet("experiment_line", tmp_path / "fleet", 2, list(FUSED_RUN), list(ROBOT_2_ELSEWHERE))
     from omniguide_cli.bag import read_messages
     alone_rssi = rssi_by_tag(read_messages(tmp_path / "one" / "bag", ["/zigbee/rssi"]))
     fleet_rssi = {int(k): v for k, v in two["readings_by_tag"].items()}
@@ -169,6 +174,7 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
            + f" cm fleet; readings alone {alone_rssi}, fleet {fleet_rssi}; emulator {cost['zigbee_emulator_cpu_s']} CPU s; "
            + ", ".join(f"{k} {c['cpu_s_per_sim_s']:.2f} CPU s per sim s {c['cpu_s_by_node']}" for k, c in cost["per_robot"].items()))
     assert set(fleet_rssi) == {0, 1}
+    lates = []
     for k in (1, 2):
         metrics = robot_metrics(tmp_path / "fleet", k)
         topics = bag_of(tmp_path / "fleet", k)
@@ -177,12 +183,21 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
         other = 2 - k
         other_messages = sum(1 for _, msg in topics["/zigbee/rssi"]
                              if int({c.name: list(c.values) for c in msg.channels}["tag_id"][0]) == other)
-        assert int(ekf["other_tag_messages"]) == pytest.approx(other_messages, abs=2), (k, ekf)
+        # its last /diagnostics (1 Hz wall) may precede the last few messages
+        assert 0.95 * other_messages <= int(ekf["other_tag_messages"]) <= other_messages, (k, ekf)
+        lates.append(int(ekf["late"]))
         assert metrics["bag"]["lost_messages"] == 0 and metrics["control"]["missed_periods"] == 0
         assert metrics["localization"]["init_error_cm"] < 25.0, metrics["localization"]
-        assert metrics["localization"]["fused_rms_cm"] < one["localization"]["fused_rms_cm"] + 3.0
+        assert metrics["localization"]["fused_rms_cm"] < FUSED_RMS_BOUND_CM, metrics["localization"]
         _, fused = topics[f"/robot_{k}/odometry/filtered"][-1]
         assert (fused.header.frame_id, fused.child_frame_id) == ("map", f"robot_{k}/base_link")
+    # Robot 1 is the one-robot run, reading for reading, while no reading came late (README: the
+    # lockstep fused loop repeats as long as every reading reaches the EKF within rssi_delay_s).
+    robot_1 = robot_metrics(tmp_path / "fleet", 1)["localization"]["fused_rms_cm"]
+    if lates == [0, 0]:
+        assert robot_1 == one["localization"]["fused_rms_cm"]
+    else:
+        assert robot_1 == pytest.approx(one["localization"]["fused_rms_cm"], abs=1.0), lates
     # Tag 0 draws what the one-robot emulator drew: as many readings (its route may differ by the
     # late readings' few millimetres, which moves no reading across the sensitivity).
     assert fleet_rssi[0] == alone_rssi[0]
