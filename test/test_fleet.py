@@ -139,6 +139,12 @@ def test_a_each_robot_of_a_fleet_on_dead_reckoning_is_the_one_robot_run(graph_do
         _, truth = topics[f"/robot_{k}/sim/ground_truth"][-1]
         assert (truth.header.frame_id, truth.child_frame_id) == ("map", f"robot_{k}/base_link")
     assert set(cost) == {"robot_1", "robot_2"} and all(c["cpu_s"] > 0 for c in cost.values())
+    assert two["fleet"]["tracking_rms_cm_max"] == two["fleet"]["tracking_rms_cm_mean"] == one["tracking"]["rms_cm"]
+    assert two["fleet"]["lost_messages"] == 0
+    # `omniguide report` of a fleet robot's bag: its namespace is in the bag's run info
+    from omniguide_cli.report import report_from_bag
+    again, _ = report_from_bag(tmp_path / "fleet" / "robot_2" / "bag", tmp_path / "again")
+    assert again["tracking"] == robot_metrics(tmp_path / "fleet", 2)["tracking"]
 
 
 FUSED_RUN = ("duration_s=10", "transient_s=2")

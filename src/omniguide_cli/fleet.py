@@ -248,8 +248,9 @@ def fleet_report(out: Path, scenarios, namespaces, robot_params, wall_s, cpu_s, 
                     "bag": str(out / name / "bag")}
         metrics, _ = report_from_bag(out / name / "bag", out / name, scenario=scenario, run_info=run_info)
         per_robot[name] = metrics
+    summaries = {name: robot_summary(m) for name, m in per_robot.items()}
     fleet = {"robots": len(scenarios), "scenario": scenarios[0].name, "mode": mode,
-             "per_robot": {name: robot_summary(m) for name, m in per_robot.items()},
+             "per_robot": summaries, "fleet": fleet_totals(summaries),
              "cost": fleet_cost(robot_params, wall_s, cpu_s),
              "readings_by_tag": readings_by_tag(out / "robot_1" / "bag") if robot_params[0]["ekf"].get("enabled") else {},
              "exit_codes": exit_codes}
@@ -262,6 +263,20 @@ def robot_summary(metrics: dict) -> dict:
     summary = {key: metrics.get(key) for key in ("tracking", "localization", "control")}
     summary["bag"] = {"lost_messages": metrics.get("bag", {}).get("lost_messages")}
     return summary
+
+
+def fleet_totals(summaries: dict[str, dict]) -> dict:
+    """The fleet's worst and mean robot, and what its bags lost in all."""
+    totals: dict[str, Any] = {}
+    for section, key in (("tracking", "rms_cm"), ("localization", "fused_rms_cm"), ("localization", "odom_rms_cm")):
+        values = [(s.get(section) or {}).get(key) for s in summaries.values()]
+        values = [v for v in values if v is not None]
+        if values:
+            totals[f"{section}_{key}_max"] = max(values)
+            totals[f"{section}_{key}_mean"] = sum(values) / len(values)
+    lost = [s["bag"]["lost_messages"] for s in summaries.values()]
+    totals["lost_messages"] = None if None in lost else sum(lost)
+    return totals
 
 
 def readings_by_tag(bag_dir: Path) -> dict[str, int]:
