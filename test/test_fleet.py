@@ -56,6 +56,17 @@ def test_robot_k_runs_the_scenario_with_seed_plus_k_minus_1_and_its_own_override
         fleet.fleet_scenarios("experiment_line", 0)
 
 
+def test_a_fleet_scenario_names_its_robots_and_one_robots_graph_refuses_it(tmp_path):
+    shipped = fleet.fleet_scenarios("museum_fleet")
+    assert [s.initial_pose[:2] for s in shipped] == [(3.6, 4.0), (4.2, 5.5)] and [s.seed for s in shipped] == [3, 4]
+    assert len(fleet.fleet_scenarios("museum_fleet", 3)) == 3
+    assert [s.seed for s in fleet.fleet_scenarios("museum_fleet", None, [], ["2:seed=11"])] == [3, 11]
+    from omniguide_cli import orchestrate
+    with pytest.raises(ValueError, match="fleet of 2"):
+        orchestrate.run_graph_scenario("museum_fleet", tmp_path / "one")
+    assert not (tmp_path / "one").exists()
+
+
 def test_a_robot_recorder_keeps_its_own_topics_and_the_shared_readings_only():
     command = fleet.robot_recorder_command(Path("/tmp/b"), "/robot_1", fused=True)
     exclude = re.compile(command[command.index("-e") + 1]).search

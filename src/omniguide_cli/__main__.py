@@ -20,8 +20,12 @@ def _cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
 
 def _cmd_model_run(args: argparse.Namespace, extra: list[str]) -> int:
     from omniguide_core.evaluation.runner import run_model_scenario
+    from omniguide_core.scenario.files import load_scenario
 
     from .report import print_summary
+    if load_scenario(args.scenario, args.set or []).robots:
+        print("omniguide model run: the core model simulates one robot: the scenario without its robots key",
+              file=sys.stderr)
     metrics, files = run_model_scenario(args.scenario, Path(args.out), overrides=args.set or [])
     print_summary(metrics, files, Path(args.out))
     return 0
@@ -44,7 +48,7 @@ def _cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
 
 
 def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
-    if args.robots is not None or args.robot:
+    if args.robots is not None or args.robot or _fleet_scenario(args):
         return _run_fleet(args)
     from .orchestrate import run_graph_scenario
     from .report import print_summary
@@ -56,15 +60,22 @@ def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
     return 0
 
 
+def _fleet_scenario(args: argparse.Namespace) -> bool:
+    """The scenario names a fleet (its robots key)."""
+    from omniguide_core.scenario.files import load_scenario
+    return bool(load_scenario(args.scenario, args.set or []).robots)
+
+
 def _run_fleet(args: argparse.Namespace) -> int:
     from .fleet import FleetError, print_fleet_summary, run_fleet
     alone = [flag for flag, given in (("--hosts", args.hosts), ("--link-down", args.link_down), ("--view", args.view),
                                       ("--no-bag", args.no_bag), ("--restart-policy restart", args.restart_policy == "restart"),
                                       ("--mode realtime", args.mode == "realtime")) if given]
     if alone:
-        raise FleetError(f"--robots runs each robot's graph recorded, in lockstep, on this host; without {', '.join(alone)}")
-    if args.robots is None:
-        raise FleetError("--robot K:KEY=VALUE needs --robots N")
+        raise FleetError(f"a fleet (--robots, a scenario's robots) runs each robot's graph recorded, in lockstep, on "
+                         f"this host; without {', '.join(alone)}")
+    if args.robots is None and not _fleet_scenario(args):
+        raise FleetError("--robot K:KEY=VALUE needs --robots N or a scenario with robots")
     fleet = run_fleet(args.scenario, Path(args.out), args.robots, overrides=args.set or [], robot_overrides=args.robot)
     print_fleet_summary(fleet, Path(args.out))
     return 0

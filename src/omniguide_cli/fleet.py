@@ -26,7 +26,7 @@ from typing import Any, Sequence
 
 import yaml
 
-from omniguide_core.scenario.files import load_scenario
+from omniguide_core.scenario.files import load_fleet, load_scenario
 from omniguide_core.scenario.schema import Scenario, scenario_to_dict
 
 from .orchestrate import (
@@ -74,15 +74,16 @@ def parse_robot_overrides(items: Sequence[str], robots: int) -> dict[int, list[s
     return per_robot
 
 
-def fleet_scenarios(scenario_ref: str, robots: int, overrides: Sequence[str] = (),
+def fleet_scenarios(scenario_ref: str, robots: int | None = None, overrides: Sequence[str] = (),
                     robot_overrides: Sequence[str] = ()) -> list[Scenario]:
-    """Robot k's scenario: the given one, seed + k - 1, then its own overrides."""
-    if not 1 <= robots <= MAX_ROBOTS:
+    """Robot k's scenario: the given one at seed + k - 1 with its mapping of the scenario's
+    ``robots`` list, then its own ``--robot`` overrides. ``robots``: how many (default: the
+    scenario's ``robots``)."""
+    if robots is not None and not 1 <= robots <= MAX_ROBOTS:
         raise FleetError(f"--robots must be 1..{MAX_ROBOTS}, got {robots}")
-    per_robot = parse_robot_overrides(robot_overrides, robots)
-    base = load_scenario(scenario_ref, list(overrides))
-    return [load_scenario(scenario_ref, [*overrides, f"seed={base.seed + k - 1}", *per_robot.get(k, [])])
-            for k in range(1, robots + 1)]
+    count = robots if robots is not None else max(1, len(load_scenario(scenario_ref, list(overrides)).robots))
+    per_robot = parse_robot_overrides(robot_overrides, count)
+    return load_fleet(scenario_ref, list(overrides), robots=count, robot_overrides=per_robot)
 
 
 def robot_run_params(k: int, scenario: Scenario, scenario_file: Path, mode: str) -> dict[str, dict[str, Any]]:
@@ -135,12 +136,13 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_S
 
 
-def run_fleet(scenario_ref: str, out: Path, robots: int, overrides: Sequence[str] = (),
+def run_fleet(scenario_ref: str, out: Path, robots: int | None = None, overrides: Sequence[str] = (),
               robot_overrides: Sequence[str] = (), mode: str = "lockstep") -> dict:
     """Run the fleet; OUT/robot_k/ (bag, metrics.json, pictures) per robot, OUT/metrics.json for all."""
     if mode != "lockstep":
         raise FleetError("a fleet runs in lockstep (each robot on its own clock); --mode realtime is one robot's")
     scenarios = fleet_scenarios(scenario_ref, robots, overrides, robot_overrides)
+    robots = len(scenarios)
     out.mkdir(parents=True, exist_ok=True)
     robot_params, namespaces = [], []
     for k, scenario in enumerate(scenarios, start=1):

@@ -424,8 +424,11 @@ def run_graph_scenario(scenario_ref: str, out: Path, overrides: list[str] = (), 
     if hosts is not None and not first_dds_use:
         return _run_in_fresh_process(scenario_ref, out, overrides, record_bag, mode, restart_policy, view,
                                      executor, hosts, link_faults)
-    out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_ref, list(overrides))
+    if scenario.robots:
+        raise ValueError(f"scenario {scenario.name} is a fleet of {len(scenario.robots)} robots: "
+                         "'omniguide scenario run' runs it (omniguide_cli.fleet.run_fleet), one robot's graph cannot")
+    out.mkdir(parents=True, exist_ok=True)
     mode = mode or getattr(scenario, "mode", None) or "lockstep"
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False))

@@ -14,7 +14,14 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from omniguide_core.scenario.locations import list_scenarios, scenario_path
-from omniguide_core.scenario.schema import Scenario, ScenarioError, scenario_from_dict, scenario_to_dict, thaw
+from omniguide_core.scenario.schema import (
+    Scenario,
+    ScenarioError,
+    robot_documents,
+    scenario_from_dict,
+    scenario_to_dict,
+    thaw,
+)
 
 # --------------------------------------------------------------------------------------------
 # YAML: YAML 1.1 (PyYAML) reads 1e-3 as a string; accept YAML 1.2 floats in files and --set
@@ -71,6 +78,24 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
     if isinstance(document, Mapping):
         document = apply_overrides(document, overrides)
     return scenario_from_dict(document, default_name=path.stem, source=str(path))
+
+
+def load_fleet(name_or_path: str | Path, overrides: Sequence[str] = (), robots: int | None = None,
+               robot_overrides: Mapping[int, Sequence[str]] | None = None) -> list[Scenario]:
+    """Each robot's scenario of a fleet: the file (with ``overrides``), its ``robots`` key or
+    ``robots`` robots (the file's per-robot mappings kept, the rest the scenario at seed + k - 1),
+    then robot k's own ``robot_overrides[k]``."""
+    path = scenario_path(name_or_path)
+    base = load_scenario(path, overrides)   # validates the file, robots included
+    document = apply_overrides(_parse_yaml(path.read_text(), str(path)), overrides)
+    if robots is not None:
+        given = list(document.get("robots") or []) if isinstance(document.get("robots"), list) else []
+        document["robots"] = (given + [{}] * robots)[:robots] if robots > 1 else None
+    scenarios = []
+    for k, robot_document in enumerate(robot_documents(document), start=1):
+        robot_document = apply_overrides(robot_document, list((robot_overrides or {}).get(k, [])))
+        scenarios.append(scenario_from_dict(robot_document, default_name=base.name, source=str(path)))
+    return scenarios
 
 
 def dump_scenario(scenario: Scenario) -> str:

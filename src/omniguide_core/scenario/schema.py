@@ -15,6 +15,8 @@ Schema (SI units; every key optional unless marked *required*)::
     controller: {type, rate_hz, feedback, kp, k, gamma, saturation, voltage_limit,
                  beta_hat_initial_ratio}
     zigbee: {readers, shadowing_db, rate_hz, calibration}
+    robots: 2                       # a fleet on this floor (default: one robot); or a list, one
+                                    # mapping per robot of the keys it changes (robot_documents)
     # plant.profile, zigbee.profile (ideal | thesis_hall) and their imperfection keys:
     # omniguide_core.scenario.realism (all optional; omitted = ideal, today's behaviour)
 
@@ -311,6 +313,8 @@ class Scenario:
     plant: PlantSpec = PlantSpec()
     controller: ControllerSpec = ControllerSpec()
     zigbee: ZigbeeSpec = ZigbeeSpec()
+    # A fleet: one mapping per robot of the top-level keys it changes; () = one robot
+    robots: tuple[Mapping[str, Any], ...] = ()
     source: str | None = field(default=None, compare=False)   # the file it came from
 
     def make_trajectory(self) -> Trajectory:
@@ -336,6 +340,56 @@ TOP_LEVEL_CHECKS: Mapping[str, Check] = MappingProxyType({
 })
 SECTIONS = MappingProxyType({"plant": PlantSpec, "controller": ControllerSpec, "zigbee": ZigbeeSpec})
 REQUIRED_KEYS = ("duration_s", "initial_pose", "trajectory")
+# What one robot of a fleet may change: not the floor (its readers and their calibration, zigbee),
+# not the name. plant and controller merge into the scenario's; the others replace.
+ROBOT_KEYS = ("seed", "initial_pose", "trajectory", "duration_s", "transient_s", "description", "plant",
+              "controller")
+MERGED_ROBOT_KEYS = ("plant", "controller")
+MAX_ROBOTS = 16
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _robots(key: str, value: Any) -> tuple[Mapping[str, Any], ...]:
+    """``robots: N`` (N robots, each the scenario at seed + k - 1) or a list of per-robot mappings."""
+    if _is_int(value):
+        if not 1 <= value <= MAX_ROBOTS:
+            raise ScenarioError(key, f"must be 1..{MAX_ROBOTS} robots, got {value}")
+        return tuple(MappingProxyType({}) for _ in range(value)) if value > 1 else ()
+    if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROBOTS:
+        raise ScenarioError(key, f"must be a number of robots or a list of 1..{MAX_ROBOTS} mappings, got {value!r}")
+    robots = []
+    for i, robot in enumerate(value):
+        robot = {} if robot is None else robot
+        if not isinstance(robot, Mapping):
+            raise ScenarioError(f"{key}[{i}]", f"must be a mapping of the keys robot {i + 1} changes, got {robot!r}")
+        _check_keys(f"{key}[{i}].", robot, ROBOT_KEYS)
+        robots.append(_freeze(robot))
+    return tuple(robots) if len(robots) > 1 else ()
+
+
+def robot_documents(document: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One scenario document per robot of a fleet scenario (one, without ``robots``, otherwise):
+    robot k's is the scenario with seed + k - 1, then its own mapping (plant and controller merged
+    into the scenario's sections, other keys replaced)."""
+    base = {key: thaw(value) for key, value in document.items() if key != "robots"}
+    robots = document.get("robots")
+    if robots is None or robots == 1:
+        return [base]
+    overrides = [{}] * robots if _is_int(robots) else [thaw(r) or {} for r in robots]
+    documents = []
+    for k, robot in enumerate(overrides, start=1):
+        doc = thaw(base)
+        doc["seed"] = int(base.get("seed", 0)) + k - 1
+        for key, value in robot.items():
+            if key in MERGED_ROBOT_KEYS and isinstance(value, Mapping):
+                doc[key] = {**(doc.get(key) or {}), **value}
+            else:
+                doc[key] = value
+        documents.append(doc)
+    return documents
 
 
 def _check_keys(prefix: str, given: Mapping[str, Any], known: Sequence[str]) -> None:
@@ -381,7 +435,7 @@ def scenario_from_dict(document: Any, default_name: str = "scenario", source: st
 def _scenario_from_dict(document: Any, default_name: str, source: str | None) -> Scenario:
     if not isinstance(document, Mapping):
         raise ScenarioError("<root>", f"a scenario must be a mapping, got {type(document).__name__}")
-    known = [*TOP_LEVEL_CHECKS, "trajectory", *SECTIONS]
+    known = [*TOP_LEVEL_CHECKS, "trajectory", *SECTIONS, "robots"]
     _check_keys("", document, known)
     for key in REQUIRED_KEYS:
         if key not in document:
@@ -393,11 +447,24 @@ def _scenario_from_dict(document: Any, default_name: str, source: str | None) ->
     if values["zigbee"].calibration is not None:
         calibration = _calibration_path(values["zigbee"].calibration, source)
         values["zigbee"] = replace(values["zigbee"], calibration=calibration)
+    if "robots" in document:
+        values["robots"] = _robots("robots", document["robots"])
+        if values["robots"]:
+            _check_robots(document, default_name, source)
     scenario = Scenario(**values, source=source)
     if scenario.transient_s >= scenario.duration_s:
         raise ScenarioError("transient_s", f"must be < duration_s = {scenario.duration_s}, got {scenario.transient_s}")
     _check_controller(scenario)
     return scenario
+
+
+def _check_robots(document: Mapping[str, Any], default_name: str, source: str | None) -> None:
+    """Every robot's scenario must be valid on its own; an error names robots[i].key."""
+    for i, robot_document in enumerate(robot_documents(document)):
+        try:
+            _scenario_from_dict(robot_document, default_name, source)
+        except ScenarioError as exc:
+            raise ScenarioError(f"robots[{i}].{exc.key}", exc.problem) from exc
 
 
 def _check_controller(scenario: Scenario) -> None:
@@ -426,4 +493,6 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         result["description"] = scenario.description
     result["trajectory"] = scenario.trajectory.to_dict()
     result.update({name: section(getattr(scenario, name)) for name in SECTIONS})
+    if scenario.robots:
+        result["robots"] = [thaw(robot) for robot in scenario.robots]
     return result

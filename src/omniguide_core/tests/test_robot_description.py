@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omniguide_core.platform.params import RobotParams, load_ros_params
+from omniguide_core.platform.params import RobotParams, load_ros_params, platform_mapping
 from omniguide_core.platform.pybullet_plant import PlantInputError, PyBulletPlant
 from omniguide_core.platform.robot_description import (
     WHEEL_JOINTS,
@@ -90,7 +90,7 @@ def test_tag_at_the_emulators_height(urdf):
 
 def test_own_parser_reads_what_the_library_reads(robot_yaml):
     description = parse_urdf(SHIPPED.read_text())
-    assert description.mismatches(RobotParams.from_mapping(robot_yaml)) == []
+    assert description.mismatches(RobotParams.from_mapping(platform_mapping(robot_yaml))) == []
     assert description.mass == robot_yaml["mass"]
     assert description.inertia_diagonal[2] == robot_yaml["body_inertia"]
     assert description.wheel_radius == robot_yaml["wheel_radius"]

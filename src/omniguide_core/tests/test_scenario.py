@@ -11,7 +11,7 @@ import yaml
 from omniguide_core.control.trajectory import Circle, Line, Regulation
 from omniguide_core.control.waypoints import Tour, Waypoints
 from omniguide_core.platform.params import ControllerGains, RobotParams
-from omniguide_core.scenario.files import load_scenario
+from omniguide_core.scenario.files import load_fleet, load_scenario
 from omniguide_core.scenario.locations import list_scenarios, scenarios_dir
 from omniguide_core.scenario.schema import ScenarioError, scenario_from_dict, scenario_to_dict
 
@@ -320,3 +320,50 @@ def test_zigbee_calibration_is_resolved_beside_the_scenario_then_in_config(tmp_p
     assert shipped.zigbee.calibration == str(scenarios_dir().parent.resolve() / "zigbee_calibration.yaml")
     assert load_scenario(tmp_path / "site.yaml", ["zigbee.calibration=null"]).zigbee.calibration is None
     assert "calibration" not in scenario_to_dict(load_scenario("via_points_example"))["zigbee"]   # default: config's
+
+
+# ------------------------------------------------------------------------------------------
+# robots: a fleet on one floor
+# ------------------------------------------------------------------------------------------
+
+def test_robots_n_gives_n_robots_each_the_scenario_at_seed_plus_k_minus_1():
+    assert load_scenario("experiment_line").robots == ()
+    assert len(load_scenario("experiment_line", ["robots=3"]).robots) == 3
+    assert load_scenario("experiment_line", ["robots=1"]).robots == ()
+    fleet = load_fleet("experiment_line", ["robots=3", "seed=7"])
+    assert [s.seed for s in fleet] == [7, 8, 9]
+    assert {s.initial_pose for s in fleet} == {load_scenario("experiment_line").initial_pose}
+    assert all(s.robots == () for s in fleet)     # each robot's scenario is a one-robot scenario
+
+
+def test_a_robots_list_changes_each_robots_keys_and_merges_plant_and_controller():
+    fleet = load_fleet("experiment_line", ["robots=[{}, {seed: 40, initial_pose: [1, 3, 0], controller: {feedback: odom}}]"])
+    assert [s.seed for s in fleet] == [1, 40]
+    assert fleet[1].initial_pose == (1.0, 3.0, 0.0) and fleet[0].initial_pose == (2.5, 1.0, 1.5707963)
+    assert fleet[1].controller.feedback == "odom" and fleet[1].controller.voltage_limit == 24.0   # merged
+    assert fleet[0].controller.feedback == "fused"
+    shipped = load_fleet("museum_fleet")
+    assert [s.initial_pose[:2] for s in shipped] == [(3.6, 4.0), (4.2, 5.5)]
+    assert shipped[1].trajectory.params["stops"][0]["pose"] == (4.3, 4.0, -1.5707963)
+    assert [s.seed for s in shipped] == [3, 4]
+    scenario = load_scenario("museum_fleet")
+    assert scenario_from_dict(scenario_to_dict(scenario)) == scenario
+
+
+def test_load_fleet_takes_a_count_and_per_robot_overrides_over_the_file():
+    assert [s.initial_pose[:2] for s in load_fleet("museum_fleet", robots=3)] == [(3.6, 4.0), (4.2, 5.5), (3.6, 4.0)]
+    assert len(load_fleet("museum_fleet", robots=1)) == 1
+    assert [s.seed for s in load_fleet("experiment_line", robots=2, robot_overrides={2: ["seed=9"]})] == [1, 9]
+
+
+@pytest.mark.parametrize("robots, key, says", [
+    ("0", "robots", "1..16"), ("17", "robots", "1..16"), ("[]", "robots", "1..16"), ("true", "robots", "number of robots"),
+    ("[{}, 3]", "robots[1]", "mapping"), ("[{}, {zigbee: {rate_hz: 2}}]", "robots[1].zigbee", "unknown key"),
+    ("[{}, {name: b}]", "robots[1].name", "unknown key"),
+    ("[{}, {initial_pose: [1, 2]}]", "robots[1].initial_pose", "3 numbers"),
+    ("[{}, {transient_s: 200}]", "robots[1].transient_s", "< duration_s"),
+])
+def test_a_bad_robots_key_is_refused_naming_the_robot_and_key(robots, key, says):
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("experiment_line", [f"robots={robots}"])
+    assert info.value.key == key and says in info.value.problem, (info.value.key, info.value.problem)
