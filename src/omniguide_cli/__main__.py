@@ -161,9 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "seconds (its switch port down, then up); repeat for more outages")
     p.add_argument("--robots", type=int, metavar="N",
                    help="a fleet: N robots on one floor, each its own graph under /robot_K (frames robot_K/...), "
-                        "sharing one ZigBee emulator; robot K's scenario has seed + K - 1; OUT/robot_K/ per robot")
+                        "sharing one ZigBee emulator; robot K's scenario has seed + K - 1 (and its entry of the "
+                        "scenario's robots list); OUT/robot_K/ per robot. A scenario with robots is a fleet without it")
     p.add_argument("--robot", action="append", default=[], metavar="K:KEY=VALUE",
-                   help="with --robots: a scenario override of robot K only (its start, route, seed...)")
+                   help="in a fleet: a scenario override of robot K only (its start, route, seed...)")
     p.set_defaults(func=_cmd_scenario_run)
     p = scenario.add_parser("list", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenario_list)
