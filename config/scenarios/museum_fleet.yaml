@@ -27,7 +27,8 @@ zigbee:
   rate_hz: 5
 robots:
   - {}                                                  # robot 1: the scenario as it is (seed 3)
-  - initial_pose: [4.2, 5.5, 0.0]                       # robot 2 (seed 4): from the east exhibit
+  - initial_pose: [4.2, 5.5, 3.1415927]                 # robot 2 (seed 4): at the east exhibit, facing
+                                                        # into the room (its initialization move goes west)
     trajectory:
       type: tour
       stops:

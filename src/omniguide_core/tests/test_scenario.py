@@ -343,7 +343,7 @@ def test_a_robots_list_changes_each_robots_keys_and_merges_plant_and_controller(
     assert fleet[1].controller.feedback == "odom" and fleet[1].controller.voltage_limit == 24.0   # merged
     assert fleet[0].controller.feedback == "fused"
     shipped = load_fleet("museum_fleet")
-    assert [s.initial_pose[:2] for s in shipped] == [(3.6, 4.0), (4.2, 5.5)]
+    assert [s.initial_pose[:2] for s in shipped] == [(3.6, 4.0), (4.2, 5.5)] and shipped[1].initial_pose[2] == 3.1415927
     assert shipped[1].trajectory.params["stops"][0]["pose"] == (4.3, 4.0, -1.5707963)
     assert [s.seed for s in shipped] == [3, 4]
     scenario = load_scenario("museum_fleet")
