@@ -2,8 +2,9 @@
 
 One short lockstep run of ``experiment_via_points`` on dead reckoning (every node of the graph as a separate
 process, started by the orchestrator on this module's isolated DDS domain) records its bag with
-the orchestrator's BagRecorder. The run uses the shipped config/ except for the bridge's
-watchdog, raised to the simulator's lockstep timeout (see config_with_lockstep_watchdog). The tests check, from the bag alone plus what the nodes say
+the orchestrator's BagRecorder. The run uses the shipped config/ except for two wall-clock limits,
+the simulator's lockstep timeout and the bridge's watchdog, raised to 30 s so that a busy machine
+cannot change what is recorded (see config_with_load_proof_timeouts). The tests check, from the bag alone plus what the nodes say
 on /diagnostics:
 
 * every topic of the README's table that this graph publishes is in the bag, with its type;
@@ -123,23 +124,30 @@ def period_of(stamp: int) -> int:
     return k
 
 
-def config_with_lockstep_watchdog(target: Path) -> Path:
-    """A copy of config/ whose bridge watchdog waits as long as the simulator's lockstep timeout.
+# How long the simulator waits for a period's answer, and the bridge for a command, in this module's
+# run: far beyond any delay a busy machine causes (the shipped 2 s and 100 ms are wall-clock limits).
+LOAD_PROOF_TIMEOUT_S = 30.0
 
-    With the shipped 100 ms, a controller answer delayed by a busy machine trips the watchdog in
-    lockstep: the bridge answers the period with 0 V, the simulator steps on it, and the late
-    command arrives with an older stamp. The counts and stamps this module checks would then
-    depend on the machine's load (an open issue of the graph itself, not of its bag).
+
+def config_with_load_proof_timeouts(target: Path) -> Path:
+    """A copy of config/ whose lockstep timeout and bridge watchdog are LOAD_PROOF_TIMEOUT_S.
+
+    Both are wall-clock limits. With the shipped ones a controller answer delayed by a busy machine
+    trips the watchdog (or the simulator steps on 0 V): the bridge answers the period with 0 V and
+    the late command arrives with an older stamp. The counts and stamps this module checks would
+    then depend on the machine's load; what those limits do is tested where they are the subject
+    (test_graph_faults, test/faults).
     """
     import yaml
 
     from omniguide_cli.paths import config_dir
     shutil.copytree(config_dir(), target)
-    simulator = yaml.safe_load((target / "simulator.yaml").read_text())["simulator"]["ros__parameters"]
-    bridge_file = target / "bridge.yaml"
-    bridge = yaml.safe_load(bridge_file.read_text())
-    bridge["bridge"]["ros__parameters"]["watchdog_timeout_ms"] = int(round(1000 * simulator["lockstep_timeout_s"]))
-    bridge_file.write_text(yaml.safe_dump(bridge, sort_keys=False))
+    for name, node, key, value in (("simulator", "simulator", "lockstep_timeout_s", LOAD_PROOF_TIMEOUT_S),
+                                   ("bridge", "bridge", "watchdog_timeout_ms", int(1000 * LOAD_PROOF_TIMEOUT_S))):
+        path = target / f"{name}.yaml"
+        document = yaml.safe_load(path.read_text())
+        document[node]["ros__parameters"][key] = value
+        path.write_text(yaml.safe_dump(document, sort_keys=False))
     return target
 
 
@@ -149,7 +157,7 @@ def run(ros_domain, tmp_path_factory):
     from omniguide_cli import orchestrate
     from omniguide_cli.bag import read_messages
     out = tmp_path_factory.mktemp("graph_bag")
-    config = config_with_lockstep_watchdog(tmp_path_factory.mktemp("config") / "config")
+    config = config_with_load_proof_timeouts(tmp_path_factory.mktemp("config") / "config")
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("OMNIGUIDE_DOMAIN_ID", str(ros_domain))
         patch.setenv("OMNIGUIDE_CONFIG_DIR", str(config))

@@ -148,21 +148,47 @@ def test_echo_times_out_on_a_topic_without_publisher(live_graph):
     result = cli(live_graph, "echo", "/nobody_publishes_this", "--timeout", "1")
     assert result.returncode == 2
     assert "no publisher on /nobody_publishes_this within 1 s" in result.stderr
-    assert time.monotonic() - started < 10
+    # it waited its second (a lower bound holds on any machine); a hang is cli()'s CLI_TIMEOUT_S
+    assert time.monotonic() - started >= 1.0
+
+
+def publish_rate_band(stamps_s: np.ndarray, window: int) -> tuple[float, float]:
+    """The lowest and highest rate the publisher had over any ``window`` consecutive intervals of
+    its own header stamps (wall time at publish)."""
+    spans = stamps_s[window:] - stamps_s[:-window]
+    return float(window / spans.max()), float(window / spans.min())
 
 
 @pytest.mark.ros
 def test_hz_measures_the_publish_rate(live_graph):
-    result = cli(live_graph, "hz", "/joint_states", "--window", "200", "--duration", "2.6")
+    """hz's rate is one the publisher really had. Under load the publisher's timer itself runs slow,
+    so the reference is not JS_HZ but the publisher's own stamps, read by a `topic echo` beside hz
+    over the same seconds: hz's last 200-message rate must lie in the band of the publisher's
+    200-interval rates (5 % for the receive times' jitter, which hz sees and the stamps do not)."""
+    echo = subprocess.Popen([sys.executable, "-m", "omniguide_cli.topic", "echo", "/joint_states",
+                             "--field", "header.stamp", "--csv", "--count", str(8 * JS_HZ)],
+                            env=live_graph, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        result = cli(live_graph, "hz", "/joint_states", "--window", "200", "--duration", "2.6")
+        stamps_out, echo_err = echo.communicate(timeout=CLI_TIMEOUT_S)
+    finally:
+        echo.kill()
     assert result.returncode == 0, result.stderr
+    assert echo.returncode == 0, echo_err
     rates = [float(line.split(":")[1]) for line in result.stdout.splitlines()
              if line.startswith("average rate:")]
     print(result.stdout)
+    stamps = np.array([int(sec) + int(nsec) * 1e-9 for sec, nsec in
+                       (line.split(",")[:2] for line in stamps_out.splitlines())])
+    low, high = publish_rate_band(stamps, 200)
+    print(f"publisher's own 200-interval rates over {stamps[-1] - stamps[0]:.1f} s: {low:.1f} - {high:.1f} Hz")
     assert len(rates) >= 2
-    assert abs(rates[-1] - JS_HZ) < 0.1 * JS_HZ
+    assert 0.95 * low <= rates[-1] <= 1.05 * high
     last = result.stdout.strip().splitlines()[-1]
     assert last.startswith("\tmin: ") and "max: " in last and "std dev: " in last
     assert last.endswith("window: 200")
+    interval_min, interval_max = (float(last.split(f"{k}: ")[1].split("s")[0]) for k in ("min", "max"))
+    assert interval_min <= 1 / rates[-1] <= interval_max
 
 
 @pytest.mark.ros

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -239,7 +238,8 @@ def test_resets_initial_pose_at_its_stamp_rviz_now_and_the_service_back_to_the_l
         assert np.allclose(by_stamp[0.80], [5.0, 6.0], atol=1e-9)             # exactly at its period
         assert by_stamp[0.99][0] == pytest.approx(5.0 + 0.1 * 0.19, abs=1e-3)
         pub_rviz.publish(pose_message(12345.0, [1.0, 2.0, 0.0]))              # RViz: its stamp is not ours
-        time.sleep(0.5)
+        # the EKF says when it took it (a wait for that event, not a sleep): the next period applies it
+        tools.wait_for(lambda: "reset from /initialpose to (1.000, 2.000" in ekf.text(), 30.0, "the /initialpose reset")
         t, xy = period(100)
         assert np.allclose(xy, [1.0, 2.0], atol=1e-9)
         future = reset.call_async(Trigger.Request())

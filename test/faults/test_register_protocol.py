@@ -112,11 +112,16 @@ def link(ros_domain):
                 worker.shutdown()
 
 
+# How long a client waits for an answer before it calls the server hung: an event wait, generous
+# so that a busy machine's scheduling never reads as a hang (an answer takes well under 1 ms here).
+CLIENT_TIMEOUT_S = 20.0
+
+
 def _connector(address: tuple[str, int], worker=None) -> Callable[[], socket.socket]:
     def connect() -> socket.socket:
-        opened = worker.submit(socket.create_connection, address, 2.0).result() if worker \
-            else socket.create_connection(address, timeout=2.0)
-        opened.settimeout(2.0)
+        opened = worker.submit(socket.create_connection, address, CLIENT_TIMEOUT_S).result() if worker \
+            else socket.create_connection(address, timeout=CLIENT_TIMEOUT_S)
+        opened.settimeout(CLIENT_TIMEOUT_S)
         return opened
     return connect
 
@@ -208,18 +213,49 @@ def test_garbage_gets_an_error_and_the_server_keeps_serving(server):
         assert decode_response(_exchange(conn, encode_request(Request(OP_READ, 9, 0x00)))).status == ErrorCode.OK
 
 
-def test_half_open_clients_are_dropped_and_do_not_block_others(server):
+def _still_open(conn: socket.socket) -> bool:
+    """Whether the server still holds ``conn`` open (nothing to read, not closed), without waiting."""
+    timeout = conn.gettimeout()
+    conn.setblocking(False)
+    try:
+        return conn.recv(16, socket.MSG_PEEK) != b""
+    except BlockingIOError:
+        return True
+    finally:
+        conn.settimeout(timeout)
+
+
+def test_half_open_clients_do_not_block_others(server):
+    """Three clients stall mid-frame; a fourth is answered while all three are still held.
+
+    A server that served one client at a time could only answer the fourth after dropping the
+    stalled ones. Their idle timeout is 60 s here, so no load on this machine lets it lapse first:
+    the check is on the order of events, not on how fast the answer came."""
+    server.server.idle_timeout_s = 60.0           # read by each connection as it is accepted
     stalled = [_connect(server) for _ in range(3)]
     for conn in stalled:
         conn.sendall(MAGIC + b"\x01")          # half a frame, then silence
-    with _connect(server) as conn:             # the fourth slot still answers at once
-        started = time.monotonic()
+    with _connect(server) as conn:
         assert decode_response(_exchange(conn, encode_request(Request(OP_READ, 1, 0x00)))).status == ErrorCode.OK
-        assert time.monotonic() - started < 0.5
-    time.sleep(1.5)                            # idle_timeout_s = 1: the stalled ones are gone
+    assert all(_still_open(conn) for conn in stalled)
     for conn in stalled:
-        assert conn.recv(16) == b""
         conn.close()
+
+
+def test_half_open_clients_are_dropped_after_the_idle_timeout(server):
+    """Dropped, and not before their timeout: measured on the monotonic clock the socket timeout runs
+    on, from after the last byte was sent, so only the lower bound is exact; the close itself is an
+    event waited for (CLIENT_TIMEOUT_S), however late a busy machine delivers it."""
+    idle_s = server.server.idle_timeout_s
+    assert idle_s == 1.0
+    stalled = [_connect(server) for _ in range(3)]
+    for conn in stalled:
+        conn.sendall(MAGIC + b"\x01")
+    sent = time.monotonic()
+    for conn in stalled:
+        assert conn.recv(16) == b""           # closed by the server (a hang would raise socket.timeout)
+        conn.close()
+    assert time.monotonic() - sent >= idle_s - 0.05
 
 
 def test_more_clients_than_slots_are_refused_not_queued(server):
@@ -261,7 +297,7 @@ def test_many_clients_fuzzing_at_once_never_crash_or_hang(server):
             except ConnectionError:
                 pass                       # refused beyond max_clients: allowed
             except socket.timeout:
-                errors.append("hang: no answer within 2 s")
+                errors.append(f"hang: no answer within {CLIENT_TIMEOUT_S:g} s")
 
     threads = [threading.Thread(target=client, args=(s,)) for s in range(8)]
     for t in threads:
