@@ -99,8 +99,10 @@ def fixture_params(fixture: Path, nodes: list[str], out: Path, edits: dict[str, 
 
 def newer_keys(sections: dict[str, dict]) -> dict[str, list[str]]:
     """Fill in (in place) the parameters a node has gained since the fixture was recorded, with
-    the shipped config's values (config/<node>.yaml; localization.yaml for the localization nodes):
-    every key is required, and a fixture records the keys of its day. Returns node -> keys added."""
+    the shipped config's values (config/<node>.yaml, localization.yaml for the localization nodes,
+    and robot.yaml's '/**' keys the node declares, such as frame_prefix): every key is required,
+    and a fixture records the keys of its day. Returns node -> keys added."""
+    from omniguide_core.node_params import NODES
     from omniguide_core.platform.params import load_ros_params
     shipped_file = {"simulator": "simulator.yaml", "bridge": "bridge.yaml", "controller": "controller.yaml",
                     **{name: "localization.yaml" for name in LOCALIZATION_NODES}}
@@ -108,7 +110,9 @@ def newer_keys(sections: dict[str, dict]) -> dict[str, list[str]]:
     for node, section in sections.items():
         if node not in shipped_file:
             continue
-        shipped = load_ros_params(REPO / "config" / shipped_file[node], node)
+        robot = load_ros_params(REPO / "config" / "robot.yaml", node)
+        shipped = {**{k: v for k, v in robot.items() if k in NODES[node].defaults},
+                   **load_ros_params(REPO / "config" / shipped_file[node], node)}
         given = section["ros__parameters"]
         new = sorted(k for k in shipped if k not in given)
         given.update({k: shipped[k] for k in new})
