@@ -244,14 +244,15 @@ def test_half_open_clients_do_not_block_others(server):
 
 def test_half_open_clients_are_dropped_after_the_idle_timeout(server):
     """Dropped, and not before their timeout: measured on the monotonic clock the socket timeout runs
-    on, from after the last byte was sent, so only the lower bound is exact; the close itself is an
+    on, from before the half frames were sent (each connection's timeout starts once its bytes
+    arrived, so none can close earlier), so only the lower bound is exact; the close itself is an
     event waited for (CLIENT_TIMEOUT_S), however late a busy machine delivers it."""
     idle_s = server.server.idle_timeout_s
     assert idle_s == 1.0
     stalled = [_connect(server) for _ in range(3)]
+    sent = time.monotonic()
     for conn in stalled:
         conn.sendall(MAGIC + b"\x01")
-    sent = time.monotonic()
     for conn in stalled:
         assert conn.recv(16) == b""           # closed by the server (a hang would raise socket.timeout)
         conn.close()
