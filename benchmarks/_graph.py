@@ -29,10 +29,10 @@ import _common as common  # noqa: F401  (puts src/ on sys.path)
 import yaml
 
 from omniguide_cli import orchestrate, run_params
+from omniguide_cli.process_stats import cpu_seconds
 from omniguide_core.scenario.files import load_scenario
 from omniguide_core.scenario.schema import scenario_to_dict
 
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 CPU_SAMPLE_S = 0.2
 RSS_SAMPLE_S = 10.0
 RSS_SETTLE_S = 60.0      # wall seconds after the start before the RSS a run starts from is taken
@@ -57,16 +57,6 @@ def finished_as_skipped(name: str, args, began_wall: float, started: str) -> boo
         common.finish(name, args, began_wall, started, {"skipped": f"the graph is not available: {why}"},
                       f"SKIPPED: {why}")
     return not ready
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """utime + stime of a process [s], None once it is gone."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text[text.rindex(")") + 2:].split()   # after "pid (comm) "
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
 
 
 def rss_mib(pid: int) -> float | None:

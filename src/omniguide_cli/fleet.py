@@ -42,6 +42,7 @@ from .orchestrate import (
     private_ros_env,
     start_gate,
 )
+from .process_stats import cpu_seconds
 from .progress import Progress
 from .run_params import build_run_params, pace_by_recorder, relax_watchdog_for_lockstep, write_params_file
 from .supervisor import LOOP_TOPICS, namespace_ros_args
@@ -49,7 +50,6 @@ from .supervisor import LOOP_TOPICS, namespace_ros_args
 ROBOT_NODES = ("simulator", "bridge", "controller", "localizer", "ekf")
 SHARED_EMULATOR = "zigbee_emulator"
 MAX_ROBOTS = 16
-CLOCK_TICKS_S = 100.0   # /proc/<pid>/stat's utime and stime unit (USER_HZ)
 
 
 class FleetError(ValueError):
@@ -125,15 +125,6 @@ def robot_recorder_command(bag_dir: Path, namespace: str, fused: bool) -> list[s
     return [sys.executable, "-m", "omniguide_cli.bag", "record", "-a", "-e", others, "-o", str(bag_dir),
             "--namespace", namespace, "--node-name", RECORDER, "--exact-node-name", "--diagnostics",
             "--progress", "--ready-topics", *ready]
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """User + system CPU time of a running process (/proc), None once it has gone."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return None
-    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS_S
 
 
 def run_fleet(scenario_ref: str, out: Path, robots: int | None = None, overrides: Sequence[str] = (),
