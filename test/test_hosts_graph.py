@@ -197,7 +197,9 @@ LINK_PLACEMENT = ["robot:simulator,bridge,controller,recorder", "infra:zigbee_em
 # After the ZigBee initialization (48.5 s of sim) the tour runs; each outage starts at a sim time.
 LINK_FAULTS = ["robot@52:1", "robot@58:5", "robot@66:30"]
 LINK_RUN = ("duration_s=80",)
-PERIOD_S = 0.01
+# A fault's down_sim_s and up_sim_s are the orchestrator's last /clock reading before it runs `ip link`;
+# the loop goes on meanwhile, so the carrier changes a few periods later (2 measured, at rtf 0.48).
+LINK_CLOCK_SLACK_S = 0.1
 HISTORY_S = 10.0                 # the loop topics' reliable depth (omniguide_ros.qos, 1000) at 100 Hz
 INFRA_TOPICS = {"/odometry/filtered", "/zigbee/rssi", "/zigbee/pose", "/localization/initial_pose"}
 LEASE_S = 20.0                   # Fast DDS's default participant lease [wall s]: past it, the peer is gone
@@ -253,7 +255,8 @@ def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph
         elif fault["down_s"] > LEASE_S:
             # Past the lease: the EKF never had those periods, and the robot's bag says so.
             assert len(missing) >= 0.9 * len(within)
-            assert any(a <= down + PERIOD_S and b >= up - PERIOD_S for a, b in fused_gap), (fault, fused_gap)
+            assert any(a <= down + LINK_CLOCK_SLACK_S and b >= up - LINK_CLOCK_SLACK_S for a, b in fused_gap), \
+                (fault, fused_gap)
     assert any("/odometry/filtered lacks" in w for w in metrics["warnings"]), metrics["warnings"]
     assert bag["non_finite"] == 0
 
