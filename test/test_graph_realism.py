@@ -130,6 +130,7 @@ def core_readings(params: dict, stamps: np.ndarray) -> list[tuple[float, int, in
     return readings, emulator
 
 
+EMULATOR_DIAGNOSTICS = "omniguide_localization: zigbee_emulator"
 EMULATOR_OVERRIDES = ["controller.feedback=fused", "zigbee.profile=thesis_hall"]
 
 
@@ -140,6 +141,7 @@ def core_channel():
 
 
 def test_b_the_emulator_node_reads_the_cores_radio_floor(graph_domain, ros_env, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import PointCloud
@@ -151,20 +153,28 @@ def test_b_the_emulator_node_reads_the_cores_radio_floor(graph_domain, ros_env, 
     assert emulator_params["shadowing_correlation_m"] > 0.0 and len(emulator_params["reader_bias_db"]) == 3
     with gh.Nodes(tmp_path, params_file, ros_env, ["zigbee_emulator"]) as nodes, gh.Probe(graph_domain) as probe:
         probe.record("/zigbee/rssi", PointCloud)
+        probe.record("/diagnostics", DiagnosticArray)
         clock = probe.publisher("/clock", Clock)
         truth = probe.publisher("/sim/ground_truth", Odometry)
+
+        def emulator_says() -> dict[str, str]:
+            return gh.diagnostic_values(probe.received("/diagnostics"), EMULATOR_DIAGNOSTICS)
         probe.wait_for_subscribers("/sim/ground_truth", 1, timeout_s=90.0)
-        probe.wait_for_publishers("/zigbee/rssi", 1, timeout_s=30.0)
-        time.sleep(1.0)    # the probe's /zigbee/rssi subscription matched too
+        # The emulator's /zigbee/rssi writer has matched the probe's reader: nothing it sends is lost.
+        gh.wait_for(lambda: int(emulator_says().get("rssi_subscribers", 0)) >= 1, 30.0,
+                    "the emulator's /zigbee/rssi writer to match the probe")
         for stamp in READING_STAMPS:
             clock.publish(Clock(clock=sec_to_time(float(stamp))))
             truth.publish(make_odometry(sec_to_time(float(stamp)), "map", "base_link", np.array(STANDING_POSE),
                                         np.zeros(3)))
             time.sleep(0.01)
         expected, emulator = core_readings(emulator_params, READING_STAMPS)
-        gh.wait_for(lambda: sum(len(m.points) for _, m in probe.received("/zigbee/rssi")) >= len(expected), 30.0,
-                    f"{len(expected)} readings on /zigbee/rssi")
-        time.sleep(0.5)
+        # Every stamp taken, then every reading the emulator counted: none in flight is missed.
+        gh.wait_for(lambda: int(emulator_says().get("stamps", 0)) == len(READING_STAMPS), 30.0,
+                    f"the emulator to count {len(READING_STAMPS)} ground-truth stamps")
+        sent = int(emulator_says()["readings"])
+        gh.wait_for(lambda: sum(len(m.points) for _, m in probe.received("/zigbee/rssi")) >= sent, 30.0,
+                    f"the {sent} readings the emulator sent on /zigbee/rssi")
         nodes.assert_alive()
     published = []
     for _, msg in probe.received("/zigbee/rssi"):

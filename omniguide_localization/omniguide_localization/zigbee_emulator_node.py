@@ -138,8 +138,11 @@ class ZigbeeEmulatorNode(Node):
             "" if len(self.radios) == 1 else ": " + ", ".join(f"tag {t.index} ({t.topic})" for t in silent))
         stamps = [tag.last_stamp for tag in self.radios if tag.last_stamp is not None]
         stamp = sec_to_time(max(stamps) if stamps else 0.0)
+        # rssi_subscribers: the readers /zigbee/rssi's writer has matched. Discovery matches each side
+        # on its own, so this (not a subscriber's publisher count) tells a listener it will be sent to.
+        values = {**self.counters, "rssi_subscribers": self.pub.get_subscription_count()}
         self.pub_diag.publish(make_diagnostics(stamp, "omniguide_localization: zigbee_emulator", level, message,
-                                               self.counters))
+                                               values))
 
 
 main = main_for(ZigbeeEmulatorNode)

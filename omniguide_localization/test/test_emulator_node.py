@@ -24,22 +24,29 @@ def params(seed: int, **extra) -> dict:
 
 def drive(context, tools, prefix: str) -> list:
     """Publish PERIODS ground-truth messages (period 100 sent twice: a lockstep resend) and return
-    the /zigbee/rssi messages as (stamp, ids, rssi, points)."""
+    the /zigbee/rssi messages as (stamp, ids, rssi, points), all the emulator says it sent."""
+    import time
+
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud
     node = rclpy.create_node(f"test_emulator_driver_{prefix.strip('/')}", context=context)
     spinner = tools.Spinner(node)
+
+    def emulator_says(predicate):
+        """Whether some /diagnostics of the emulator satisfies ``predicate`` (1 Hz, wall clock)."""
+        return any(predicate(v) for v in tools.diagnostics_values(spinner.got("/diagnostics"), "zigbee_emulator"))
     try:
         spinner.collect(PointCloud, f"{prefix}/zigbee/rssi")
+        spinner.collect(DiagnosticArray, "/diagnostics")
         pub = node.create_publisher(Odometry, f"{prefix}/sim/ground_truth",
                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         tools.wait_for_subscribers(pub, 1, 30.0, "the emulator")
-        tools.wait_for(lambda: pub.get_subscription_count() >= 1 and
-                       node.count_publishers(f"{prefix}/zigbee/rssi") >= 1, 30.0, "the emulator's publisher")
-        import time
-        time.sleep(0.5)                        # let the subscription match both ways
+        # The emulator's /zigbee/rssi writer has matched this reader: nothing it sends is lost.
+        tools.wait_for(lambda: emulator_says(lambda v: int(v["rssi_subscribers"]) >= 1), 30.0,
+                       "the emulator's /zigbee/rssi writer to match this subscription")
         sequence = list(range(PERIODS))
         sequence.insert(101, 100)              # a resend of period 100
         for k in sequence:
@@ -50,15 +57,19 @@ def drive(context, tools, prefix: str) -> list:
             msg.pose.pose.orientation.w = 1.0
             pub.publish(msg)
             time.sleep(0.002)
-        expected = 3 * 5 * PERIODS // 100 - 2 * 3        # 5 Hz x 3 s x 3 readers, minus an outage (see below)
-        tools.wait_for(lambda: sum(len(m.points) for m in spinner.got(f"{prefix}/zigbee/rssi")) >= expected, 20.0,
-                       f"{expected} readings")
-        time.sleep(0.3)
+        # Every period taken (the resend counted as one), then every reading the emulator counted.
+        tools.wait_for(lambda: emulator_says(lambda v: int(v["stamps"]) + int(v["resends"]) == len(sequence)), 30.0,
+                       f"the emulator's diagnostics to count {len(sequence)} ground-truth messages")
+        sent = max(int(v["readings"]) for v in tools.diagnostics_values(spinner.got("/diagnostics"),
+                                                                       "zigbee_emulator"))
+        tools.wait_for(lambda: sum(len(m.points) for m in spinner.got(f"{prefix}/zigbee/rssi")) >= sent, 20.0,
+                       f"the {sent} readings the emulator sent")
         out = []
         for m in spinner.got(f"{prefix}/zigbee/rssi"):
             channels = {c.name: list(c.values) for c in m.channels}
             out.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, [int(i) for i in channels["reader_id"]],
                         channels["rssi_dbm"], [(p.x, p.y, p.z) for p in m.points], m.header.frame_id))
+        assert sum(len(ids) for _, ids, *_ in out) == sent, (len(out), sent)
         return out
     finally:
         spinner.close()
