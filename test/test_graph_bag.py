@@ -68,6 +68,7 @@ DIAGNOSTIC_PREFIX = {"simulator": "omniguide_sim:", "bridge": "omniguide_fpga_br
                      "zigbee_emulator": "omniguide_localization: zigbee", "localizer": "omniguide_localization: localizer",
                      "ekf": "omniguide_localization: ekf"}
 DIAGNOSTIC_PERIOD_S = 1.0
+DIAGNOSTIC_DELIVERY_JITTER_S = 0.5   # room for the recorder's receive delay to vary, at each end (0.3 s off in all, measured)
 
 
 def report(line: str) -> None:
@@ -258,7 +259,11 @@ def test_every_active_node_publishes_diagnostics_at_1hz(run, node):
            f"interval median {np.median(intervals):.3f} s, max {intervals.max():.3f} s "
            f"(run {metrics['run']['wall_s']:.1f} s wall)")
     assert len(entries) >= 0.8 * metrics["run"]["wall_s"] / DIAGNOSTIC_PERIOD_S
-    assert np.median(intervals) == pytest.approx(DIAGNOSTIC_PERIOD_S, rel=0.1)
+    # The node's wall timer sets the rate; the recorder's receive times add its delivery delay at
+    # both ends of the span, so the count of intervals matches the span within that, not per interval.
+    span_s = log_times[-1] - log_times[0]
+    assert abs((len(entries) - 1) * DIAGNOSTIC_PERIOD_S - span_s) <= 2 * DIAGNOSTIC_DELIVERY_JITTER_S, (
+        len(entries), span_s)
 
 
 def test_header_stamps_never_decrease_along_a_topic(run):
