@@ -122,7 +122,7 @@ def wait_for(predicate, timeout_s: float, what: str, period_s: float = 0.02) -> 
 
 # A plain rclpy publisher run as a subprocess: JointState and Odometry on a fixed wall-clock
 # schedule, each carrying its sequence number (JointState.position[0], Odometry z), and
-# optionally a latched std_msgs/String. It waits until each data topic has --wait-subs
+# optionally a latched std_msgs/String (said on a first JSON line). It waits until each data topic has --wait-subs
 # subscribers, publishes, waits for every message to be acknowledged, then prints one JSON line.
 PUBLISHER = r'''
 import argparse, json, sys, time
@@ -151,6 +151,7 @@ if a.latched:
     latched = node.create_publisher(String, "/latched",
                                     QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     latched.publish(String(data="hello latched"))
+    print(json.dumps({"latched": True}), flush=True)
 deadline = time.monotonic() + 20.0
 while a.wait_subs and time.monotonic() < deadline and not (
         js_pub.get_subscription_count() >= a.wait_subs and odom_pub.get_subscription_count() >= a.wait_subs):
@@ -164,6 +165,7 @@ odom.header.frame_id, odom.child_frame_id = "odom", "base_link"
 t0 = time.monotonic()
 wall0 = time.time()
 counts = {"/joint_states": 0, "/odom": 0}
+js_stamps_ns = []    # when each JointState went out, by the clock that stamped it
 i = 0
 try:
     while a.forever or i < n_ticks:
@@ -175,6 +177,7 @@ try:
         js.header.stamp = stamp
         js.position = [float(counts["/joint_states"]), 0.5]
         js_pub.publish(js)
+        js_stamps_ns.append(ns)
         counts["/joint_states"] += 1
         if i % a.odom_every == 0:
             odom.header.stamp = stamp
@@ -186,7 +189,8 @@ except KeyboardInterrupt:
     pass
 for pub in (js_pub, odom_pub):
     pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5))
-print(json.dumps({"counts": counts, "wall_start": wall0, "period": period}), flush=True)
+print(json.dumps({"counts": counts, "wall_start": wall0, "period": period, "js_stamps_ns": js_stamps_ns}),
+      flush=True)
 node.destroy_node()
 rclpy.try_shutdown()
 '''

@@ -249,16 +249,21 @@ def test_sigkill_mid_recording_then_recover(tmp_path, private_domain_env, ros_to
         assert json.loads(pub.stdout.readline()) == {"ready": True}  # publishing starts now
         started = time.monotonic()
         time.sleep(1.5)
+        killed_ns = time.time_ns()
         for recorder in recorders.values():
             recorder.kill()
         killed_after = time.monotonic() - started
         for recorder in recorders.values():
             recorder.communicate(timeout=10)
+        pub.send_signal(signal.SIGINT)     # it stops publishing and says when each message went out
+        stamps_ns = ros_tools.publisher_result(pub, timeout_s=30)["js_stamps_ns"]
     finally:
-        pub.kill()
-        pub.communicate(timeout=10)
+        if pub.poll() is None:
+            pub.kill()
+            pub.communicate(timeout=10)
 
-    published_before_kill = killed_after * JS_HZ
+    # What the publisher had sent by the kill, by its own stamps (a starved publisher sends late).
+    published_before_kill = sum(1 for ns in stamps_ns if ns < killed_ns)
     for storage, out in outs.items():
         assert not (out / "metadata.yaml").exists()
         with pytest.raises(FileNotFoundError):  # what rosbags makes of the bag as the kill left it
@@ -269,7 +274,7 @@ def test_sigkill_mid_recording_then_recover(tmp_path, private_domain_env, ros_to
         assert (out / "metadata.yaml").exists() and report.original.exists()
         messages = bag.read_messages(out, TOPICS)
         seqs = [sequence_number("/joint_states", m) for _, m in messages["/joint_states"]]
-        print(f"{storage}: killed {killed_after:.3f} s in (~{published_before_kill:.0f} JointStates "
+        print(f"{storage}: killed {killed_after:.3f} s in ({published_before_kill} JointStates "
               f"published), recovered {len(seqs)} JointStates + {len(messages['/odom'])} Odometry, "
               f"{report.dropped_bytes} trailing bytes dropped")
         assert seqs == list(range(len(seqs))), "recovered messages must be a gap-free prefix"
@@ -287,7 +292,7 @@ def test_sigint_and_sigterm_finalize_bags_with_zero_loss(tmp_path, publishers, r
     signals = {"mcap": signal.SIGINT, "sqlite3": signal.SIGTERM}
     outs = {storage: tmp_path / f"stopped_{storage}" for storage in STORAGES}
     pub = publishers("--duration", "1.0", "--latched", "--wait-subs", "2")
-    time.sleep(0.3)  # the latched sample is out before the recorders exist
+    assert json.loads(pub.stdout.readline()) == {"latched": True}   # out before the recorders exist
     recorders = {s: _start_recorder(ros_env, ros_tools, out, s) for s, out in outs.items()}
     result = ros_tools.publisher_result(pub, timeout_s=40)
     time.sleep(0.3)

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -40,8 +39,14 @@ ECHO_NODE = textwrap.dedent("""
             super().__init__("executor_echo")
             self.pub = self.create_publisher(JointState, "/echo_out", 10)
             self.create_subscription(JointState, "/echo_in", self.pub.publish, 10)
-            self.create_timer(0.01, lambda: None)
+            self.spinning = False
+            self.create_timer(0.01, self.first_turn)
             print("ready", flush=True)
+
+        def first_turn(self):
+            if not self.spinning:
+                self.spinning = True
+                print("spinning", flush=True)
 
     sys.exit(run_node(Echo))
 """)
@@ -59,7 +64,8 @@ def test_a_node_on_either_executor_exits_0_on_sigint_and_a_bad_one_exits_2(ros_e
             assert proc.returncode == 2 and "[FATAL] configuration error: OMNIGUIDE_EXECUTOR='threads'" in err
             return
         assert proc.stdout.readline().strip() == "ready"
-        time.sleep(0.5)   # spinning: the signal must end the spin, not find the node starting
+        # The executor ran a timer callback: the signal ends the spin, it does not find the node starting.
+        assert proc.stdout.readline().strip() == "spinning"
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err

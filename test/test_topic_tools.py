@@ -27,6 +27,7 @@ CLI_TIMEOUT_S = 30
 @pytest.fixture(scope="module")
 def live_graph(publishers, ros_env):
     proc = publishers("--forever", "--latched", "--wait-subs", "0")
+    assert proc.stdout.readline().strip() == '{"latched": true}'
     assert proc.stdout.readline().strip() == '{"ready": true}'
     return ros_env
 
