@@ -81,27 +81,27 @@ def recorded(tmp_path_factory, rclpy_context, publishers, ros_tools):
     node = rclpy.create_node("test_recorder", context=rclpy_context)
     # Created before the publisher exists: its topics are found by the 0.5 s re-poll.
     recorder = bag.BagRecorder(node, out, TOPICS)
-    with ros_tools.spinning(node):
+    with ros_tools.spinning(node), SchedulingNoise() as noise:
         result = ros_tools.publisher_result(publishers("--duration", str(DURATION_S)), timeout_s=40)
         # The publisher exits once every message is acknowledged, i.e. in the reader's queue.
         try:
-            ros_tools.wait_for(lambda: recorder.counts == result["counts"], 3.0, "recorder counts")
+            ros_tools.wait_for(lambda: recorder.counts == result["counts"], 30.0, "recorder counts")
         except AssertionError:
             pass  # the test below reports the difference
         counts = recorder.stop()
     node.destroy_node()
-    return out, result["counts"], counts
+    return out, result["counts"], counts, noise
 
 
 def test_recorder_loses_no_message(recorded):
-    out, published, counts = recorded
+    out, published, counts, _ = recorded
     print(f"published {published}, recorded {counts}")
     assert published == PUBLISHED
     assert counts == published
 
 
 def test_bag_opens_in_anyreader_without_registration_and_is_ordered(recorded):
-    out, published, _ = recorded
+    out, published, _, noise = recorded
     with AnyReader([out]) as reader:  # no typestore given: the embedded definitions are used
         assert {c.topic: c.msgtype for c in reader.connections} == {
             "/joint_states": "sensor_msgs/msg/JointState", "/odom": "nav_msgs/msg/Odometry"}
@@ -121,13 +121,16 @@ def test_bag_opens_in_anyreader_without_registration_and_is_ordered(recorded):
         assert np.all(np.diff(stamps[topic]) > 0), f"{topic}: header stamps not increasing"
     assert np.all(np.diff(log_times) >= 0), "log times not monotonic"
     # Receive time (wall clock) comes after the publish stamp (same clock, same machine).
-    print(f"publish->record latency: median {np.median(latency_ms):.2f} ms, max {max(latency_ms):.2f} ms")
+    # The recorder spins in this process: how late its thread is woken is the allowance, made explicit.
+    bound_ms = 2.0 + 2.0 * noise.percentile(95)     # median 0.43 ms measured, two busy loops and a suite beside
+    print(f"publish->record latency: median {np.median(latency_ms):.2f} ms (bound {bound_ms:.1f}), "
+          f"max {max(latency_ms):.2f} ms; scheduling noise p95 {noise.percentile(95):.2f} ms")
     assert min(latency_ms) >= 0.0
-    assert np.median(latency_ms) < 20.0
+    assert np.median(latency_ms) < bound_ms
 
 
 def test_read_messages_helper_returns_every_message(recorded):
-    out, published, _ = recorded
+    out, published, _, _ = recorded
     messages = bag.read_messages(out, ["/odom", "/not_in_bag"])
     assert set(messages) == {"/odom", "/not_in_bag"}
     assert messages["/not_in_bag"] == []
@@ -137,7 +140,7 @@ def test_read_messages_helper_returns_every_message(recorded):
 
 
 def test_bag_info_reports_counts_and_duration(recorded, capsys):
-    out, published, _ = recorded
+    out, published, _, _ = recorded
     assert bag.main(["info", str(out)]) == 0
     text = capsys.readouterr().out
     print(text)
@@ -162,7 +165,7 @@ def test_play_preserves_bytes_timing_and_clock(recorded, tmp_path, rclpy_context
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
-    out, published, _ = recorded
+    out, published, _, _ = recorded
     rate = 2.0
     sim_node = rclpy.create_node("test_sim_recorder", context=rclpy_context,
                                  parameter_overrides=[Parameter("use_sim_time", value=True)])
@@ -316,7 +319,7 @@ def test_recover_keeps_the_complete_prefix_of_an_mcap_cut_mid_record(recorded, t
     """A file cut inside a chunk (as a crash during a write leaves it): every chunk before the
     cut is kept, the torn one is dropped."""
     import shutil
-    out, published, _ = recorded
+    out, published, _, _ = recorded
     cut = tmp_path / "cut"
     shutil.copytree(out, cut)
     (cut / "metadata.yaml").unlink()
