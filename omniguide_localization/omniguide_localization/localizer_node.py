@@ -109,7 +109,11 @@ class LocalizerNode(Node):
         self.pub_initial = self.create_publisher(PoseWithCovarianceStamped, INITIAL_POSE_TOPIC, LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(PointCloud, RSSI_TOPIC, self.on_rssi, RELIABLE)
-        self.odom_subscription = None      # only while initializing: odom is a 100 Hz stream
+        # /odom is a 100 Hz stream: taken until an initialization is done. From the start, not from
+        # the first reading, so its first samples do not hang on discovery (lockstep repeats).
+        self.odom_subscription = None
+        if self.sequencer is not None and p["init_refine"]:
+            self.start_odometry()
         self.create_service(Trigger, "localizer/initialize", self.on_initialize)
         wall_timer(self, 1.0, self.publish_diagnostics)
         self.get_logger().info(f"localizer ready: {self.layout.describe()}; window {p['window_size']}, "
@@ -158,7 +162,7 @@ class LocalizerNode(Node):
         self.init_step(stamp, readings)
 
     def on_odom(self, msg: Odometry) -> None:
-        if self.sequencer is None or not self.sequencer.active:
+        if self.sequencer is None:
             return
         try:
             stamp, pose, _ = odometry_to_state(msg)
@@ -218,9 +222,8 @@ class LocalizerNode(Node):
             self.counters["init_attempts"] += 1
             self.attempts_left -= 1
             self.sequencer.start(stamp)
-            if self.p["init_refine"] and self.odom_subscription is None:
-                self.odom_subscription = self.create_subscription(Odometry, self.p["odom_topic"], self.on_odom,
-                                                                  RELIABLE)
+            if self.p["init_refine"]:
+                self.start_odometry()    # again after an initialization was done (a service call)
             self.state = "standing (start window)"
             self.get_logger().info(f"pose initialization started at t={stamp:.2f} s")
         self.handle_events(self.sequencer.add(stamp, readings), stamp)
@@ -241,6 +244,10 @@ class LocalizerNode(Node):
                 else:
                     self.state = "failed"
                     self.stop_odometry()
+
+    def start_odometry(self) -> None:
+        if self.odom_subscription is None:
+            self.odom_subscription = self.create_subscription(Odometry, self.p["odom_topic"], self.on_odom, RELIABLE)
 
     def stop_odometry(self) -> None:
         if self.odom_subscription is not None:

@@ -194,6 +194,69 @@ def test_refinement_beats_the_two_fix_line_of_the_thesis():
     assert math.degrees(refined[:, 1].max()) < 15.0
 
 
+def _init_in_arrival_order(order: str, goal: GoalEvent, seed: int = 3, lag: int = 50):
+    """The refined initialization of a robot whose move follows ``goal``, its odometry (from 1 s
+    before the first reading, as a node subscribed from the start gets it) and its readings fed
+    in ``order``: each period's odometry before or after its readings, or ``lag`` periods late or early."""
+    rng = np.random.default_rng(seed)
+    emulator = RssiEmulator(READERS, TRUE_A, TRUE_N, shadowing_db=4.0, rng=rng)
+    initializer = PoseInitializer(READERS, true_calibrations(4.0), TAG, n_samples=25, move_distance=1.5,
+                                  collect_timeout=8.0)
+    sequencer = InitSequencer(initializer, 0.2, 0.1, goal_lead_s=0.3, settle_s=1.0, refine=True)
+    start = np.array([4.0, 5.0, math.radians(80.0)])
+    ks = range(-100, 6000)
+
+    def travelled(t):
+        s = np.clip((t - goal.t_start) / goal.duration, 0.0, 1.0)
+        return 1.5 * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+    odometry = {k: compose_pose([0.3, -0.2, 0.1], [travelled(k * 0.01), 0.0, 0.0]) for k in ks}
+    readings = {}
+    for k in ks:
+        if k >= 0 and k % 20 == 0:
+            truth = compose_pose(start, [travelled(k * 0.01), 0.0, 0.0])
+            readings[k] = [(i, v) for i, v in emulator.sample([truth[0], truth[1], TAG]) if v is not None]
+    shift = {"lagging": -lag, "leading": lag}.get(order, 0)
+    events, started = [], False
+    for k in ks:
+        feed_odometry = [k + shift] if k + shift in odometry else []
+        steps = ([("odom", j) for j in feed_odometry] + [("rssi", k)] if order != "readings_first"
+                 else [("rssi", k)] + [("odom", j) for j in feed_odometry])
+        for kind, j in steps:
+            if kind == "odom":
+                events += sequencer.add_odometry(j * 0.01, odometry[j])
+            elif j in readings:
+                if not started:
+                    sequencer.start(j * 0.01)
+                    started = True
+                events += sequencer.add(j * 0.01, readings[j])
+        done = [e for e in events if isinstance(e, (InitDone, InitFailed))]
+        if done:
+            return [e for e in events if isinstance(e, GoalEvent)], done[0]
+    raise AssertionError("initialization did not finish in 60 s")
+
+
+def test_the_refined_initialization_is_the_same_in_any_arrival_order_of_its_two_topics():
+    # The move the sequencer asks for is fixed by the readings' stamps; take it from a first run.
+    probe = InitSequencer(PoseInitializer(READERS, true_calibrations(4.0), TAG, n_samples=25, move_distance=1.5,
+                                          collect_timeout=8.0), 0.2, 0.1, goal_lead_s=0.3, settle_s=1.0)
+    rng = np.random.default_rng(3)
+    emulator = RssiEmulator(READERS, TRUE_A, TRUE_N, shadowing_db=4.0, rng=rng)
+    probe.start(0.0)
+    goal = next(e for k in range(0, 2000, 20) for e in probe.add(k * 0.01, [
+        (i, v) for i, v in emulator.sample([4.0, 5.0, TAG]) if v is not None]) if isinstance(e, GoalEvent))
+    results = {order: _init_in_arrival_order(order, goal)
+               for order in ("odometry_first", "readings_first", "lagging", "leading")}
+    for order, (goals, done) in results.items():
+        assert [(g.t_start, g.duration, tuple(g.relative)) for g in goals] == \
+            [(goal.t_start, goal.duration, tuple(goal.relative))], order
+        assert isinstance(done, InitDone) and done.refined is not None, (order, done)
+    reference = results["odometry_first"][1]
+    for order, (_, done) in results.items():
+        assert done.result.t == reference.result.t, order
+        np.testing.assert_array_equal(done.pose, reference.pose, err_msg=order)
+        np.testing.assert_array_equal(done.covariance, reference.covariance, err_msg=order)
+
+
 # --------------------------------------------------------------------------------------------
 # The lagged filter: measurements fused at their stamps
 # --------------------------------------------------------------------------------------------

@@ -591,7 +591,7 @@ def localizer_run(ros_env, tmp_path_factory) -> Run:
             good.append(t)
             return t
 
-        period(0)   # the first readings start the initialization: the localizer subscribes to /odom
+        period(0)   # the first readings start the initialization (the localizer takes /odom until it is done)
         gh.wait_for(lambda: r.alive() and r.pubs["/odom"].get_subscription_count() >= 1, ANSWER_TIMEOUT_S,
                     "the localizer on /odom")
         for k in (1, 2):

@@ -375,11 +375,19 @@ class InitSequencer:
     With ``refine`` the result waits for the odometry to reach the end of the last window, then
     :func:`refine_initial_pose` runs on every reading since :meth:`start`; if no odometry comes within
     ``odometry_wait_s`` of readings, the thesis's result is returned unrefined (and says why).
+
+    Feed the odometry before :meth:`start` too: the last ``odometry_history_s`` are kept, and
+    :meth:`start` takes those from ``odometry_lead_s`` before its stamp. Two topics arrive in an
+    order the scheduler picks; this way the odometry a refinement uses is fixed by the stamps alone,
+    and a lockstep run repeats on a busy machine as on a quiet one. For the same reason
+    ``odometry_wait_s`` is long: a node behind on both topics takes one message of each per turn,
+    and a reading message spans many more stamps than an odometry one, so the readings run ahead.
     """
 
     def __init__(self, initializer: PoseInitializer, speed_limit: float, accel_limit: float,
                  goal_lead_s: float, settle_s: float, refine: bool = False, sigma_db=None,
-                 odometry_wait_s: float = 2.0, gate_sigma: float = 3.0) -> None:
+                 odometry_wait_s: float = 10.0, gate_sigma: float = 3.0, odometry_history_s: float = 10.0,
+                 odometry_lead_s: float = 0.1) -> None:
         self.initializer = initializer
         self.request = initializer.request
         self.duration = move_duration(self.request, speed_limit, accel_limit)
@@ -389,6 +397,10 @@ class InitSequencer:
         self.sigma_db = initializer.sigma_db if sigma_db is None else np.asarray(sigma_db, dtype=float)
         self.odometry_wait_s = float(odometry_wait_s)
         self.gate_sigma = float(gate_sigma)
+        self.odometry_history_s = float(odometry_history_s)
+        self.odometry_lead_s = float(odometry_lead_s)
+        if not 0.0 <= self.odometry_lead_s < self.odometry_history_s:
+            raise ValueError("need 0 <= odometry_lead_s < odometry_history_s")
         self.active = False
         self.t_move_end: Optional[float] = None
         self._result: Optional[PoseInitResult] = None
@@ -401,14 +413,17 @@ class InitSequencer:
         self.t_move_end = None
         self._result = None
         self.readings = []
-        self.odometry = []
+        self.odometry = [(s, pose) for s, pose in self.odometry if s >= t - self.odometry_lead_s - _TIME_EPS]
 
     def add_odometry(self, t: float, pose) -> list:
-        """An odometry pose (any fixed frame) at stamp t; may complete a waiting refinement."""
-        if not self.active:
-            return []
+        """An odometry pose (any fixed frame) at stamp t; may complete a waiting refinement. Before
+        :meth:`start` it is kept for ``odometry_history_s``."""
         if not self.odometry or t > self.odometry[-1][0] + _TIME_EPS:
             self.odometry.append((float(t), np.asarray(pose, dtype=float).copy()))
+        if not self.active:
+            while self.odometry[0][0] < t - self.odometry_history_s:
+                self.odometry.pop(0)
+            return []
         if self._result is not None and t + _TIME_EPS >= self._result.t:
             return [self._finish()]
         return []
