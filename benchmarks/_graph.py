@@ -285,7 +285,8 @@ def loop_figures(probe: Probe, rate_hz: float, mode: str) -> dict:
 
 def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_limit_s: float,
         probe: bool = True, log=print, cpu_sample_s: float = CPU_SAMPLE_S, rss_sample_s: float | None = None,
-        observe: Callable[[Any, dict], Any] | None = None) -> dict:
+        observe: Callable[[Any, dict], Any] | None = None,
+        on_start: Callable[[dict[str, int]], Any] | None = None) -> dict:
     """One run of the graph; returns loop figures (with ``probe``), CPU per node and wall times.
 
     ``rss_sample_s``: also the resident memory of every process (``rss``: RssSampler.figures,
@@ -293,8 +294,9 @@ def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_lim
     rclpy node and the run's parameters before the graph starts; it returns a probe whose
     ``results()`` (a JSON-ready dict, called after the run) goes into ``observed``, and whose
     ``sim_time()``, if it has one, stamps the RSS samples, and whose ``close()``, if it has one,
-    is called after the graph has stopped and before the supervisor closes. The per-period loop
-    probe keeps every stamp: leave it off (``probe=False``) on long runs."""
+    is called after the graph has stopped and before the supervisor closes. ``on_start(pids)``:
+    called with the node processes' pids as the simulation starts (a profiler attaches then). The
+    per-period loop probe keeps every stamp: leave it off (``probe=False``) on long runs."""
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_name, overrides)
     scenario_file = out / "scenario.yaml"
@@ -332,6 +334,8 @@ def run(scenario_name: str, overrides: list[str], out: Path, mode: str, wall_lim
             rss.start()
         result["startup_s"] = round(time.monotonic() - began, 2)
         run_began = time.monotonic()
+        if on_start is not None:
+            on_start({name: node.process.pid for name, node in graph.nodes.items()})
         supervisor.start_simulation()
         sim = graph.nodes["simulator"]
         while sim.process.poll() is None:

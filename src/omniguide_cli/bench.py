@@ -35,8 +35,8 @@ QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 20, "loop": 3
 # Opt-in: run only when named. Each takes --duration S (default: its module's DEFAULT_DURATION_S,
 # QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
 # lockstep real-time factor of 0.5, a loaded machine) plus OPT_IN_STARTUP_S.
-OPT_IN = ("long_run", "fused_graph", "reliability", "monte_carlo", "view_cost", "recorder", "executors", "realism",
-          "fleet")
+OPT_IN = ("long_run", "fused_graph", "reliability", "monte_carlo", "view_cost", "recorder", "executors",
+          "loop_profile", "realism", "fleet")
 # Opt-in benchmarks whose length is simulated time (--duration); the others have a fixed limit.
 BY_DURATION = ("long_run", "fused_graph")
 LIMIT_S["reliability"], QUICK_LIMIT_S["reliability"] = 1800, 240   # the fault suite, once
@@ -44,6 +44,7 @@ LIMIT_S["monte_carlo"], QUICK_LIMIT_S["monte_carlo"] = 1500, 90     # every law'
 LIMIT_S["view_cost"], QUICK_LIMIT_S["view_cost"] = 900, 300       # 3 (1) pairs of runs without/with the view
 LIMIT_S["recorder"], QUICK_LIMIT_S["recorder"] = 400, 200         # 5 (2) rates, then 2 lockstep runs
 LIMIT_S["executors"], QUICK_LIMIT_S["executors"] = 900, 300       # 2 (1) pairs of lockstep runs, 2 realtime
+LIMIT_S["loop_profile"], QUICK_LIMIT_S["loop_profile"] = 600, 240  # 2 profiled lockstep runs (one per executor)
 LIMIT_S["realism"], QUICK_LIMIT_S["realism"] = 1200, 300         # 2 experiments x 10 (2) seeds on the plant, the fixes
 LIMIT_S["fleet"], QUICK_LIMIT_S["fleet"] = 1500, 900             # 3 fused fleets (1, 2, 2 robots)
 OPT_IN_WALL_PER_SIM_S = 2.0
