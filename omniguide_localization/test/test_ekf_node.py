@@ -210,6 +210,9 @@ def test_resets_initial_pose_at_its_stamp_rviz_now_and_the_service_back_to_the_l
         reset = node.create_client(Trigger, "/r/ekf/reset")
         tools.wait_for_subscribers(pub_wheels, 1, 30.0, "the ekf")
         tools.wait_for_subscribers(pub_rviz, 1, 30.0, "the ekf (/initialpose)")
+        # Matched before it is sent: a latched pose that reached the EKF only after its stamp's period
+        # would be applied late (a loaded machine's discovery is slower than 30 periods here).
+        tools.wait_for_subscribers(pub_initial, 1, 30.0, "the ekf (/localization/initial_pose)")
         tools.wait_for(reset.service_is_ready, 30.0, "/ekf/reset")
         omega = wheel_speeds_from_body_twist((0.1, 0.0, 0.0), RobotParams())
 
