@@ -151,6 +151,11 @@ def wait_for(predicate, timeout: float, what: str, period: float = 0.01) -> None
         time.sleep(period)
 
 
+# A node launched here imports rclpy, numpy and its core before it subscribes: seconds on a quiet
+# machine, over 30 s seen with two test suites and two busy loops on the 2 cores. Only a failure waits this long.
+DISCOVERY_TIMEOUT_S = 120.0
+
+
 def wait_for_subscribers(publisher, count: int, timeout: float, what: str) -> None:
     wait_for(lambda: publisher.get_subscription_count() >= count, timeout, f"{what} to subscribe")
 
@@ -173,4 +178,4 @@ def diagnostics_values(messages: list, name_suffix: str) -> list[dict]:
 def tools():
     import types
     return types.SimpleNamespace(Spinner=Spinner, wait_for=wait_for, wait_for_subscribers=wait_for_subscribers,
-                                 diagnostics_values=diagnostics_values)
+                                 diagnostics_values=diagnostics_values, DISCOVERY_TIMEOUT_S=DISCOVERY_TIMEOUT_S)

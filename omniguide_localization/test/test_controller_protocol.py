@@ -69,8 +69,8 @@ def protocol_run(context, launch, tools, tmp_path_factory):
     pub_initial = node.create_publisher(PoseWithCovarianceStamped, "/localization/initial_pose", latched)
     paths_before_init = []
     try:
-        tools.wait_for_subscribers(pub_feedback, 1, 30.0, "the controller")
-        tools.wait_for_subscribers(pub_goal, 1, 30.0, "the controller (goals)")
+        tools.wait_for_subscribers(pub_feedback, 1, tools.DISCOVERY_TIMEOUT_S, "the controller")
+        tools.wait_for_subscribers(pub_goal, 1, tools.DISCOVERY_TIMEOUT_S, "the controller (goals)")
         for k in range(int(round(LAST / 0.01)) + 1):
             t = k * 0.01
             if k == 10:

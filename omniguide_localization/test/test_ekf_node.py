@@ -22,6 +22,7 @@ READERS = np.array([[0.47, 5.44, 0.75], [4.00, 6.80, 0.74], [4.73, 3.13, 0.74]])
 TRUE_A, TRUE_N = [-48.0, -50.0, -52.0], [2.2, 2.5, 2.8]
 TAG = 1.0
 PERIOD = 0.01
+ANSWER_TIMEOUT_S = 30.0         # per period; the EKF answers in ms, so only a failure waits this long
 DURATION_S = 50.0
 SILENCE = (15.0, 35.0)
 TWIST = np.array([0.1, 0.0, 0.125])          # a 0.8 m circle about (3.0, 5.0)
@@ -82,10 +83,10 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
     pub_rssi = node.create_publisher(PointCloud, f"{prefix}/zigbee/rssi", qos)
     pub_cmd = node.create_publisher(JointState, f"{prefix}/wheel_cmd", qos)
     try:
-        tools.wait_for_subscribers(pub_wheels, 1, 30.0, "the ekf (wheel states)")
-        tools.wait_for_subscribers(pub_rssi, 1, 30.0, "the ekf (rssi)")
+        tools.wait_for_subscribers(pub_wheels, 1, tools.DISCOVERY_TIMEOUT_S, "the ekf (wheel states)")
+        tools.wait_for_subscribers(pub_rssi, 1, tools.DISCOVERY_TIMEOUT_S, "the ekf (rssi)")
         if volts is not None:
-            tools.wait_for_subscribers(pub_cmd, 1, 30.0, "the ekf (wheel commands)")
+            tools.wait_for_subscribers(pub_cmd, 1, tools.DISCOVERY_TIMEOUT_S, "the ekf (wheel commands)")
         twist = np.asarray(twist, dtype=float)
         omega = wheel_speeds_from_body_twist(twist, RobotParams()) * omega_scale
         emulator = RssiEmulator(READERS, TRUE_A, TRUE_N, shadowing_db=shadowing_db, rng=np.random.default_rng(seed))
@@ -123,7 +124,7 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
             arrived.clear()
             count = len(outputs)
             pub_wheels.publish(wheels)
-            if not arrived.wait(timeout=5.0) and len(outputs) == count:
+            if not arrived.wait(timeout=ANSWER_TIMEOUT_S) and len(outputs) == count:
                 raise AssertionError(f"no /odometry/filtered for t={t:.2f} s; ekf log:\n{ekf.text()[-2000:]}")
             while len(outputs) == count:
                 arrived.wait(timeout=0.01)
@@ -208,12 +209,12 @@ def test_resets_initial_pose_at_its_stamp_rviz_now_and_the_service_back_to_the_l
         pub_initial = node.create_publisher(PoseWithCovarianceStamped, "/r/localization/initial_pose", latched)
         pub_rviz = node.create_publisher(PoseWithCovarianceStamped, "/r/initialpose", 10)
         reset = node.create_client(Trigger, "/r/ekf/reset")
-        tools.wait_for_subscribers(pub_wheels, 1, 30.0, "the ekf")
-        tools.wait_for_subscribers(pub_rviz, 1, 30.0, "the ekf (/initialpose)")
+        tools.wait_for_subscribers(pub_wheels, 1, tools.DISCOVERY_TIMEOUT_S, "the ekf")
+        tools.wait_for_subscribers(pub_rviz, 1, tools.DISCOVERY_TIMEOUT_S, "the ekf (/initialpose)")
         # Matched before it is sent: a latched pose that reached the EKF only after its stamp's period
         # would be applied late (a loaded machine's discovery is slower than 30 periods here).
-        tools.wait_for_subscribers(pub_initial, 1, 30.0, "the ekf (/localization/initial_pose)")
-        tools.wait_for(reset.service_is_ready, 30.0, "/ekf/reset")
+        tools.wait_for_subscribers(pub_initial, 1, tools.DISCOVERY_TIMEOUT_S, "the ekf (/localization/initial_pose)")
+        tools.wait_for(reset.service_is_ready, tools.DISCOVERY_TIMEOUT_S, "/ekf/reset")
         omega = wheel_speeds_from_body_twist((0.1, 0.0, 0.0), RobotParams())
 
         def pose_message(t: float, pose) -> PoseWithCovarianceStamped:

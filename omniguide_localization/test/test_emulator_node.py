@@ -43,7 +43,7 @@ def drive(context, tools, prefix: str) -> list:
         spinner.collect(DiagnosticArray, "/diagnostics")
         pub = node.create_publisher(Odometry, f"{prefix}/sim/ground_truth",
                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        tools.wait_for_subscribers(pub, 1, 30.0, "the emulator")
+        tools.wait_for_subscribers(pub, 1, tools.DISCOVERY_TIMEOUT_S, "the emulator")
         # The emulator's /zigbee/rssi writer has matched this reader: nothing it sends is lost.
         tools.wait_for(lambda: emulator_says(lambda v: int(v["rssi_subscribers"]) >= 1), 30.0,
                        "the emulator's /zigbee/rssi writer to match this subscription")

@@ -65,8 +65,8 @@ def test_localizer_fixes_valid_readings_and_counts_every_kind_of_bad_input(conte
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         pub = node.create_publisher(PointCloud, "/zigbee/rssi", qos)
         pub_line = node.create_publisher(PointCloud, "/line/zigbee/rssi", qos)
-        tools.wait_for_subscribers(pub, 1, 30.0, "the localizer")
-        tools.wait_for_subscribers(pub_line, 1, 30.0, "the collinear localizer")
+        tools.wait_for_subscribers(pub, 1, tools.DISCOVERY_TIMEOUT_S, "the localizer")
+        tools.wait_for_subscribers(pub_line, 1, tools.DISCOVERY_TIMEOUT_S, "the collinear localizer")
 
         valid = lambda t: cloud(t, [(READERS[i], exact(READERS, i), i) for i in range(3)])
         pub.publish(valid(0.0))

@@ -337,6 +337,7 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
 def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_brakes(private_domain_env, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import JointState
     params_file, params = gh.scenario_params_file(
         "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1",
                                       "controller.feedback=odom"],
@@ -346,13 +347,14 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_d") as probe:
         env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
-        for topic, msg_type in (("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
+        for topic, msg_type in (("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray),
+                                ("/sim/motor_voltage", JointState)):
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
             gh.wait_for(lambda: gh.sim_time(probe) >= 4.0, 30.0, "sim time 4 s")
             killed_wall = _kill(nodes, "bridge")
-            killed_sim = gh.sim_time(probe)   # at most: the probe may lag, so the stop is not flattered
+            killed_sim = gh.sim_time(probe)   # the probe's clock: it may lag; the last command says (below)
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", killed_wall)) is not None
                         and s.message.startswith("feedback timeout"), 10.0, "the controller's feedback timeout")
             gh.wait_for(lambda: gh.sim_time(probe) >= killed_sim + 3.0, 30.0, "3 s of sim after the bridge died")
@@ -362,6 +364,10 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
             assert nodes.alive("simulator") and nodes.alive("controller")
             sim_log, controller_log = nodes.log("simulator"), nodes.log("controller")
     sim_values = {kv.key: kv.value for kv in sim_status.values}
+    # The bridge died after its last command: that command's stamp is the period of the kill, on the
+    # simulator's clock, however far the probe's /clock lagged on a loaded machine (at most: the stop
+    # is not flattered). The bridge stamps each command with the wheel state it answers.
+    killed_sim = max(gh.stamp_s(m) for _, m in probe.received("/sim/motor_voltage"))
     speeds = {gh.stamp_s(m): _speed(m) for _, m in probe.received("/sim/ground_truth")}
     v_at_kill = speeds[min(speeds, key=lambda t: abs(t - killed_sim))]
     stopped = [t for t in sorted(speeds) if t > killed_sim and speeds[t] < STOPPED_M_S]

@@ -36,7 +36,7 @@ pytestmark = [pytest.mark.ros]
 
 SCENARIO = "experiment_line"
 ODOM = ["--set", "controller.feedback=odom"]   # the thesis's dead reckoning: the robot moves from the start
-GRAPH_UP_TIMEOUT_S = 60.0
+GRAPH_UP_TIMEOUT_S = 180.0   # seven node processes starting: over 60 s seen with two suites and two busy loops beside
 SIGNAL_AT_SIM_S = 3.0          # the run is well under way (the robot accelerates onto the line)
 SIM_REACHES_TIMEOUT_S = 30.0
 EXIT_WITHIN_S = 15.0           # the orchestrator's whole shutdown, its worst case escalations aside
