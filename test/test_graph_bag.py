@@ -45,7 +45,7 @@ OVERRIDES = [f"duration_s={DURATION_S:g}", "controller.feedback=odom"]
 PERIOD_NS = 10_000_000                  # the 100 Hz control period
 PERIODS = int(round(DURATION_S * 1e9 / PERIOD_NS))   # the simulator's final 'periods' counter
 RUN_TIMEOUT_S = 900.0          # a hang detector, not a speed test: a busy 2-core machine runs at a fraction of real time
-REPORT_TIMEOUT_S = 90.0
+REPORT_TIMEOUT_S = 300.0   # the report of a 15 s bag: seconds; 90 s ran out beside two suites and two busy loops
 README = Path(__file__).resolve().parents[1] / "README.md"
 # The topics of README's table the loop publishes in every run (localization idles with odom feedback).
 EXPECTED_TYPES = {
