@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -37,6 +38,31 @@ CPU_SAMPLE_S = 0.2
 RSS_SAMPLE_S = 10.0
 RSS_SETTLE_S = 60.0      # wall seconds after the start before the RSS a run starts from is taken
 PROBE_TOPICS = ("/sim/wheel_states", "/sim/motor_voltage")
+
+
+@contextmanager
+def executor_env(executor: str):
+    """Every node the runs inside start spins ``executor`` (OMNIGUIDE_EXECUTOR); restored after."""
+    from omniguide_ros.runtime import EXECUTOR_ENV
+    previous = os.environ.get(EXECUTOR_ENV)
+    os.environ[EXECUTOR_ENV] = executor
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop(EXECUTOR_ENV, None)
+        else:
+            os.environ[EXECUTOR_ENV] = previous
+
+
+def cpu_ms_per_period(run: dict, node: str) -> float | None:
+    """A node's CPU [ms] per control period of a run: /proc's CPU over the sampled window divided
+    by the periods stepped in it (window x real-time factor x rate); None without the figures."""
+    cpu = run["cpu"].get(node) or {}
+    if not cpu.get("cpu_s") or not run.get("real_time_factor"):
+        return None
+    periods = cpu["window_s"] * run["real_time_factor"] * run["rate_hz"]
+    return round(1e3 * cpu["cpu_s"] / periods, 3)
 
 
 def graph_ready() -> tuple[bool, str]:

@@ -10,15 +10,12 @@ the median per executor and the ratio events / single.
 """
 from __future__ import annotations
 
-import os
 import statistics
 import time
 from pathlib import Path
 
 import _common as common
 import _graph
-
-from omniguide_ros.runtime import EXECUTOR_ENV
 
 SCENARIO = "experiment_line"
 ODOM = "controller.feedback=odom"
@@ -32,33 +29,26 @@ REALTIME_RATE_HZ = 200
 REALTIME_S = 10.0
 
 
-def cpu_ms_per_period(run: dict, node: str) -> float | None:
-    cpu = run["cpu"].get(node) or {}
-    if not cpu.get("cpu_s") or not run.get("real_time_factor"):
-        return None
-    periods = cpu["window_s"] * run["real_time_factor"] * run["rate_hz"]
-    return round(1e3 * cpu["cpu_s"] / periods, 3)
-
-
 def lockstep_run(executor: str, duration_s: float, out: Path) -> dict:
-    os.environ[EXECUTOR_ENV] = executor
-    run = _graph.run(SCENARIO, [f"duration_s={duration_s:g}", "transient_s=1.0", ODOM], out, "lockstep",
-                     wall_limit_s=20 * duration_s + 60, probe=False)
+    with _graph.executor_env(executor):
+        run = _graph.run(SCENARIO, [f"duration_s={duration_s:g}", "transient_s=1.0", ODOM], out, "lockstep",
+                         wall_limit_s=20 * duration_s + 60, probe=False)
     row = {"executor": executor, "rtf": run["real_time_factor"], "run_wall_s": run["run_wall_s"],
-           "cpu_ms_per_period": {node: cpu_ms_per_period(run, node) for node in LOOP_NODES}}
+           "cpu_ms_per_period": {node: _graph.cpu_ms_per_period(run, node) for node in LOOP_NODES}}
     print(f"[bench] executors: lockstep {row}", flush=True)
     return row
 
 
 def realtime_run(executor: str, seconds: float, out: Path) -> dict:
-    os.environ[EXECUTOR_ENV] = executor
-    run = _graph.run(SCENARIO, [f"duration_s={seconds:g}", "transient_s=1.0", f"controller.rate_hz={REALTIME_RATE_HZ}",
-                                ODOM], out, "realtime", wall_limit_s=3 * seconds + 30)
+    with _graph.executor_env(executor):
+        run = _graph.run(SCENARIO, [f"duration_s={seconds:g}", "transient_s=1.0",
+                                    f"controller.rate_hz={REALTIME_RATE_HZ}", ODOM], out, "realtime",
+                         wall_limit_s=3 * seconds + 30)
     loop = run.get("loop", {})
     row = {"executor": executor, "rate_hz": REALTIME_RATE_HZ, "sim_rate_hz": loop.get("sim_rate_hz"),
            "missed_periods": loop.get("missed_periods"), "periods": loop.get("periods"),
            "latency_ms": loop.get("latency_ms"),
-           "cpu_ms_per_period": {node: cpu_ms_per_period(run, node) for node in LOOP_NODES}}
+           "cpu_ms_per_period": {node: _graph.cpu_ms_per_period(run, node) for node in LOOP_NODES}}
     print(f"[bench] executors: realtime {REALTIME_RATE_HZ} Hz {row['executor']}: missed {row['missed_periods']} "
           f"of {row['periods']}, latency {row['latency_ms']}", flush=True)
     return row
@@ -86,18 +76,11 @@ def main() -> None:
     duration = args.duration or (QUICK_DURATION_S if args.quick else DEFAULT_DURATION_S)
     pairs = QUICK_PAIRS if args.quick else DEFAULT_PAIRS
     out = Path(args.json).parent / "executors_runs" if args.json else Path("/tmp/omniguide_bench/executors_runs")
-    previous = os.environ.get(EXECUTOR_ENV)
-    try:
-        rows = []
-        for pair in range(pairs):
-            order = EXECUTORS if pair % 2 == 0 else EXECUTORS[::-1]
-            rows += [lockstep_run(e, duration, out / f"lockstep_{pair}_{e}") for e in order]
-        realtime = [realtime_run(e, REALTIME_S, out / f"realtime_{e}") for e in EXECUTORS]
-    finally:
-        if previous is None:
-            os.environ.pop(EXECUTOR_ENV, None)
-        else:
-            os.environ[EXECUTOR_ENV] = previous
+    rows = []
+    for pair in range(pairs):
+        order = EXECUTORS if pair % 2 == 0 else EXECUTORS[::-1]
+        rows += [lockstep_run(e, duration, out / f"lockstep_{pair}_{e}") for e in order]
+    realtime = [realtime_run(e, REALTIME_S, out / f"realtime_{e}") for e in EXECUTORS]
     results = {"scenario": SCENARIO, "duration_s": duration, "pairs": pairs, "lockstep": rows,
                "median": medians(rows), "realtime": realtime}
     common.finish("executors", args, began, started, results, summary_of(results))

@@ -26,7 +26,6 @@ thread waiting for a core is sampled too: the shares stay meaningful, the CPU fi
 """
 from __future__ import annotations
 
-import os
 import shutil
 import signal
 import subprocess
@@ -36,8 +35,6 @@ from pathlib import Path
 
 import _common as common
 import _graph
-
-from omniguide_ros.runtime import EXECUTOR_ENV
 
 SCENARIO = "experiment_line"
 ODOM = "controller.feedback=odom"
@@ -114,48 +111,41 @@ def share_of(frames: list[str], node: str, executor_name: str) -> str:
     return "other"
 
 
-def read_samples(path: Path, node: str, executor_name: str) -> Counter:
-    """Samples per share from py-spy's raw output: one 'frame;frame;... count' line per stack."""
+def read_profile(path: Path, node: str, executor_name: str, n_leaves: int = 8) -> tuple[Counter, list]:
+    """Samples per share from py-spy's raw output (one 'frame;frame;... count' line per stack), and
+    the functions most samples ended in (the leaf frame), for the reader of the JSON."""
     shares: Counter = Counter()
+    leaves: Counter = Counter()
+    if not path.exists():
+        return shares, []
     for line in path.read_text(errors="replace").splitlines():
         stack, _, count = line.rpartition(" ")
         if not stack or not count.isdigit():
             continue
-        shares[share_of(stack.split(";"), node, executor_name)] += int(count)
-    return shares
-
-
-def top_leaves(path: Path, n: int = 8) -> list[tuple[str, int]]:
-    """The functions most samples ended in (the leaf frame), for the reader of the JSON."""
-    leaves: Counter = Counter()
-    for line in path.read_text(errors="replace").splitlines():
-        stack, _, count = line.rpartition(" ")
-        if stack and count.isdigit():
-            leaves[stack.split(";")[-1]] += int(count)
-    return leaves.most_common(n)
+        frames = stack.split(";")
+        shares[share_of(frames, node, executor_name)] += int(count)
+        leaves[frames[-1]] += int(count)
+    return shares, leaves.most_common(n_leaves)
 
 
 def profiled_run(executor: str, duration_s: float, out: Path) -> dict:
-    os.environ[EXECUTOR_ENV] = executor
     profilers = Profilers(out / "py-spy")
-    run = _graph.run(SCENARIO, [f"duration_s={duration_s:g}", "transient_s=1.0", ODOM], out / "graph", "lockstep",
-                     wall_limit_s=20 * duration_s + 60, probe=False, on_start=profilers)
+    with _graph.executor_env(executor):
+        run = _graph.run(SCENARIO, [f"duration_s={duration_s:g}", "transient_s=1.0", ODOM], out / "graph",
+                         "lockstep", wall_limit_s=20 * duration_s + 60, probe=False, on_start=profilers)
     files = profilers.finish()
-    rtf = run["real_time_factor"]
-    row = {"executor": executor, "rtf": rtf, "run_wall_s": run["run_wall_s"], "nodes": {}}
+    row = {"executor": executor, "rtf": run["real_time_factor"], "run_wall_s": run["run_wall_s"], "nodes": {}}
     for node, path in files.items():
-        cpu = run["cpu"].get(node) or {}
-        periods = cpu.get("window_s", 0.0) * (rtf or 0.0) * run["rate_hz"]
-        cpu_ms = 1e3 * cpu["cpu_s"] / periods if periods and cpu.get("cpu_s") else None
-        samples = read_samples(path, node, executor) if path.exists() else Counter()
+        cpu_ms = _graph.cpu_ms_per_period(run, node)
+        samples, leaves = read_profile(path, node, executor)
         total = sum(samples.values())
         row["nodes"][node] = {
-            "samples": total, "cpu_ms_per_period": None if cpu_ms is None else round(cpu_ms, 3),
+            "samples": total, "cpu_ms_per_period": cpu_ms,
             "share_percent": {s: round(100.0 * samples[s] / total, 1) for s in SHARES} if total else {},
             "ms_per_period": ({s: round(cpu_ms * samples[s] / total, 3) for s in SHARES}
                               if total and cpu_ms is not None else {}),
-            "top_leaves": top_leaves(path) if path.exists() else []}
-    print(f"[bench] loop_profile: {executor}: rtf {rtf}, " + ", ".join(
+            "top_leaves": leaves}
+    print(f"[bench] loop_profile: {executor}: rtf {row['rtf']}, " + ", ".join(
         f"{n} {v['cpu_ms_per_period']} ms/period ({v['samples']} samples)" for n, v in row["nodes"].items()),
         flush=True)
     return row
@@ -172,14 +162,7 @@ def main() -> None:
         return
     duration = args.duration or (QUICK_DURATION_S if args.quick else DEFAULT_DURATION_S)
     out = Path(args.json).parent / "loop_profile_runs" if args.json else Path("/tmp/omniguide_bench/loop_profile_runs")
-    previous = os.environ.get(EXECUTOR_ENV)
-    try:
-        rows = [profiled_run(e, duration, out / e) for e in EXECUTORS]
-    finally:
-        if previous is None:
-            os.environ.pop(EXECUTOR_ENV, None)
-        else:
-            os.environ[EXECUTOR_ENV] = previous
+    rows = [profiled_run(e, duration, out / e) for e in EXECUTORS]
     results = {"scenario": SCENARIO, "duration_s": duration, "sample_rate_hz": SAMPLE_RATE_HZ, "runs": rows}
     common.finish("loop_profile", args, began, started, results, summary_of(results))
 
