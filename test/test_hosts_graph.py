@@ -232,7 +232,8 @@ def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph
     # The recorder (on the robot) lost nothing of the robot's topics (counted by DDS sequence numbers).
     # Of infra's, only what its writers sent around the outage past the lease before discovery had
     # matched them to the recorder again: no more than the topic's rate fills the bag's gap beyond
-    # the outage (47 estimates and 20 readings measured, in gaps of 75 and 22 messages).
+    # the outage (measured: 47 estimates and 20 readings lost where the gaps had room for 86 and 25;
+    # under two busy loops 92 estimates, 2 readings and 1 ZigBee fix).
     lost = metrics["bag"]["lost_by_topic"]
     assert set(lost) <= INFRA_TOPICS, lost
     long_fault = faults[-1]
@@ -275,9 +276,9 @@ def read_link_bag(bag_dir: Path) -> dict:
 
     from omniguide_cli.bag import read_messages
     topics = read_messages(bag_dir, ["/sim/ground_truth", "/odometry/filtered", "/odom", "/wheel_cmd",
-                                     "/sim/motor_voltage", "/wheel_states", "/diagnostics", "/zigbee/rssi"])
+                                     "/sim/motor_voltage", "/wheel_states", "/diagnostics", *INFRA_TOPICS])
     truth, speed, fused, statuses, non_finite = {}, {}, {}, [], 0
-    stamps = {topic: sorted(gh.stamp_s(msg) for _, msg in topics[topic]) for topic in ("/odometry/filtered", "/zigbee/rssi")}
+    stamps = {topic: sorted(gh.stamp_s(msg) for _, msg in topics[topic]) for topic in INFRA_TOPICS}
     for topic in ("/sim/ground_truth", "/odometry/filtered", "/odom"):
         for _, msg in topics[topic]:
             t = round(gh.stamp_s(msg), 3)
