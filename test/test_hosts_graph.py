@@ -238,7 +238,8 @@ def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph
     assert set(lost) <= INFRA_TOPICS, lost
     long_fault = faults[-1]
     for topic, count in lost.items():
-        assert count <= losses_the_gap_allows(bag["stamps"][topic], long_fault), (topic, count, long_fault)
+        assert count <= losses_the_gap_allows(bag["stamps"][topic], long_fault, faults[0]["at_sim_s"]), \
+            (topic, count, long_fault)
     assert metrics["control"]["missed_periods"] <= len(faults)        # 1 measured
     log = {name: (out / "logs" / f"{name}.log").read_text(errors="replace") for name in ("controller", "bridge")}
     assert log["controller"].count("silent for more than") >= len(faults), log["controller"][-2000:]
@@ -299,12 +300,15 @@ def read_link_bag(bag_dir: Path) -> dict:
     return {"truth": truth, "speed": speed, "fused": fused, "ekf": statuses, "non_finite": non_finite, "stamps": stamps}
 
 
-def losses_the_gap_allows(stamps: list[float], fault: dict) -> int:
+RATE_WINDOW_S = 3.0              # the tour before the first outage (it starts at 48.5 s), for a topic's rate
+
+
+def losses_the_gap_allows(stamps: list[float], fault: dict, first_outage_s: float) -> int:
     """How many messages of one topic the bag's gap around ``fault`` has room for beyond the outage
-    itself: the topic's rate (over the 3 s of tour before the first outage) times the stretch the gap
+    itself: the topic's rate (over RATE_WINDOW_S before ``first_outage_s``) times the stretch the gap
     reaches before the cable was pulled and after it was back, plus the clock slack."""
     import math
-    rate = sum(1 for t in stamps if 49.0 <= t < 52.0) / 3.0
+    rate = sum(1 for t in stamps if first_outage_s - RATE_WINDOW_S <= t < first_outage_s) / RATE_WINDOW_S
     down, up = fault["down_sim_s"], fault["up_sim_s"]
     before = max((t for t in stamps if t <= down + LINK_CLOCK_SLACK_S), default=down)
     after = min((t for t in stamps if t >= up - LINK_CLOCK_SLACK_S), default=up)
