@@ -95,8 +95,9 @@ def protocol_run(context, launch, tools, tmp_path_factory):
             arrived.clear()
             count = len(commands)
             pub_feedback.publish(feedback)
-            tools.wait_for(lambda: len(commands) > count, 20.0, f"/wheel_cmd for t={t:.2f}", period=0.001)
-        tools.wait_for(lambda: any(abs(stamp_of(m) - LAST) < 1e-6 for m in spinner.got("/controller/state")), 5.0,
+            tools.wait_for(lambda: len(commands) > count, tools.EVENT_TIMEOUT_S, f"/wheel_cmd for t={t:.2f}", period=0.001)
+        tools.wait_for(lambda: any(abs(stamp_of(m) - LAST) < 1e-6 for m in spinner.got("/controller/state")),
+                       tools.EVENT_TIMEOUT_S,
                        "the last state")
         result = {"commands": commands, "states": spinner.got("/controller/state"),
                   "references": spinner.got("/controller/reference"), "paths_before_init": paths_before_init}

@@ -130,7 +130,7 @@ def drive_ekf(context, launch, tools, name: str, twist, start, duration_s: float
                 arrived.wait(timeout=0.01)
         tools.wait_for(lambda: any(d["stamp"] >= duration_s - 1.0 for d in
                                    tools.diagnostics_values(spinner.got(f"{prefix}/diagnostics"), "ekf")),
-                       5.0, "the last diagnostics")
+                       tools.EVENT_TIMEOUT_S, "the last diagnostics")
         diagnostics = tools.diagnostics_values(spinner.got(f"{prefix}/diagnostics"), "ekf")
     finally:
         spinner.close()
@@ -229,7 +229,7 @@ def test_resets_initial_pose_at_its_stamp_rviz_now_and_the_service_back_to_the_l
             wheels = JointState(name=["wheel_1", "wheel_2", "wheel_3", "wheel_4"])
             wheels.header.stamp, wheels.velocity = to_time(k * PERIOD), [float(w) for w in omega]
             pub_wheels.publish(wheels)
-            tools.wait_for(lambda: len(spinner.got("/r/odometry/filtered")) > count, 10.0, f"output {k}", period=0.001)
+            tools.wait_for(lambda: len(spinner.got("/r/odometry/filtered")) > count, tools.EVENT_TIMEOUT_S, f"output {k}", period=0.001)
             out = spinner.got("/r/odometry/filtered")[-1]
             return stamp_of(out), np.array([out.pose.pose.position.x, out.pose.pose.position.y])
 
@@ -243,11 +243,11 @@ def test_resets_initial_pose_at_its_stamp_rviz_now_and_the_service_back_to_the_l
         assert by_stamp[0.99][0] == pytest.approx(5.0 + 0.1 * 0.19, abs=1e-3)
         pub_rviz.publish(pose_message(12345.0, [1.0, 2.0, 0.0]))              # RViz: its stamp is not ours
         # the EKF says when it took it (a wait for that event, not a sleep): the next period applies it
-        tools.wait_for(lambda: "reset from /initialpose to (1.000, 2.000" in ekf.text(), 30.0, "the /initialpose reset")
+        tools.wait_for(lambda: "reset from /initialpose to (1.000, 2.000" in ekf.text(), tools.EVENT_TIMEOUT_S, "the /initialpose reset")
         t, xy = period(100)
         assert np.allclose(xy, [1.0, 2.0], atol=1e-9)
         future = reset.call_async(Trigger.Request())
-        tools.wait_for(future.done, 10.0, "the /ekf/reset answer")
+        tools.wait_for(future.done, tools.EVENT_TIMEOUT_S, "the /ekf/reset answer")
         assert future.result().success
         t, xy = period(101)
         assert np.allclose(xy, [1.0, 2.0], atol=1e-9)                          # the last initial pose: RViz's

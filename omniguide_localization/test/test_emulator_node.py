@@ -45,7 +45,7 @@ def drive(context, tools, prefix: str) -> list:
                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         tools.wait_for_subscribers(pub, 1, tools.DISCOVERY_TIMEOUT_S, "the emulator")
         # The emulator's /zigbee/rssi writer has matched this reader: nothing it sends is lost.
-        tools.wait_for(lambda: emulator_says(lambda v: int(v["rssi_subscribers"]) >= 1), 30.0,
+        tools.wait_for(lambda: emulator_says(lambda v: int(v["rssi_subscribers"]) >= 1), tools.EVENT_TIMEOUT_S,
                        "the emulator's /zigbee/rssi writer to match this subscription")
         sequence = list(range(PERIODS))
         sequence.insert(101, 100)              # a resend of period 100
@@ -58,11 +58,12 @@ def drive(context, tools, prefix: str) -> list:
             pub.publish(msg)
             time.sleep(0.002)
         # Every period taken (the resend counted as one), then every reading the emulator counted.
-        tools.wait_for(lambda: emulator_says(lambda v: int(v["stamps"]) + int(v["resends"]) == len(sequence)), 30.0,
+        tools.wait_for(lambda: emulator_says(lambda v: int(v["stamps"]) + int(v["resends"]) == len(sequence)),
+                       tools.EVENT_TIMEOUT_S,
                        f"the emulator's diagnostics to count {len(sequence)} ground-truth messages")
         sent = max(int(v["readings"]) for v in tools.diagnostics_values(spinner.got("/diagnostics"),
                                                                        "zigbee_emulator"))
-        tools.wait_for(lambda: sum(len(m.points) for m in spinner.got(f"{prefix}/zigbee/rssi")) >= sent, 20.0,
+        tools.wait_for(lambda: sum(len(m.points) for m in spinner.got(f"{prefix}/zigbee/rssi")) >= sent, tools.EVENT_TIMEOUT_S,
                        f"the {sent} readings the emulator sent")
         out = []
         for m in spinner.got(f"{prefix}/zigbee/rssi"):
