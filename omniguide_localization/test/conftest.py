@@ -50,6 +50,12 @@ def context(ros_domain):
     ctx.try_shutdown()
 
 
+# A node's answer to what a test sent (an output, a diagnostics message, a service reply): milliseconds
+# when all is well; a starved process on a busy 2-core machine can stall for seconds, so a failure
+# waits this long and a pass never depends on how fast the machine is.
+EVENT_TIMEOUT_S = 60.0
+
+
 class NodeProcess:
     def __init__(self, process: subprocess.Popen, log: Path) -> None:
         self.process = process
@@ -58,7 +64,7 @@ class NodeProcess:
     def text(self) -> str:
         return self.log.read_text(errors="replace")
 
-    def stop(self, timeout: float = 60.0) -> int:
+    def stop(self, timeout: float = EVENT_TIMEOUT_S) -> int:
         """SIGINT, then the exit code; a node exits in about a second, so only a hang waits ``timeout``."""
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGINT)
@@ -155,10 +161,6 @@ def wait_for(predicate, timeout: float, what: str, period: float = 0.01) -> None
 # A node launched here imports rclpy, numpy and its core before it subscribes: seconds on a quiet
 # machine, over 30 s seen with two test suites and two busy loops on the 2 cores. Only a failure waits this long.
 DISCOVERY_TIMEOUT_S = 120.0
-# A node's answer to what a test sent (an output, a diagnostics message, a service reply): milliseconds
-# when all is well; a starved process on a busy 2-core machine can stall for seconds, so a failure
-# waits this long and a pass never depends on how fast the machine is.
-EVENT_TIMEOUT_S = 60.0
 
 
 def wait_for_subscribers(publisher, count: int, timeout: float, what: str) -> None:
