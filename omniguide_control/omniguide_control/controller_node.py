@@ -66,7 +66,7 @@ from omniguide_ros.convert import (
     MAX_SCHEDULE_LEAD_S,
     WHEEL_NAMES,
     RejectedMessage,
-    check_stamp,
+    StampGuard,
     checked_map_pose,
     checked_pose,
     clock_now_s,
@@ -111,6 +111,7 @@ class ControllerNode(Node):
         self.trajectory_builder: TrajectoryBuilder | None = None
         self.t0: float | None = None            # stamp of the first feedback: trajectory time 0
         self.last_stamp: float | None = None
+        self.stamps = StampGuard()
         self.last_command: JointState | None = None
         self.last_feedback_wall = time.monotonic()
         self.hold_pose: np.ndarray | None = None
@@ -224,7 +225,7 @@ class ControllerNode(Node):
         if msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0:
             stamp = now        # as omni_wheel_drive_controller: an unstamped command is stamped on arrival
         try:
-            check_stamp(stamp, now)
+            self.stamps.check("/cmd_vel", stamp, now)
             if command_expired(stamp, now, self.p["cmd_vel_timeout_s"]):
                 raise RejectedMessage(f"stamp {stamp:.9g} s is older than cmd_vel_timeout_s "
                                       f"({now - stamp:.6g} s before the clock)")
@@ -270,7 +271,8 @@ class ControllerNode(Node):
             self.get_logger().warn(f"rejected: {exc}", throttle_duration_sec=1.0)
             return
         try:   # it starts the scenario at its stamp: one far ahead would hold the robot until then
-            stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self), MAX_SCHEDULE_LEAD_S)
+            stamp = self.stamps.check("/localization/initial_pose", time_to_sec(msg.header.stamp), clock_now_s(self),
+                                      MAX_SCHEDULE_LEAD_S)
         except RejectedMessage as exc:
             tally(self.counters, "rejected_initial_pose_stamps")
             self.get_logger().warn(f"rejected: /localization/initial_pose {exc}", throttle_duration_sec=1.0)
@@ -361,7 +363,7 @@ class ControllerNode(Node):
             self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)
             return None
         try:   # a period far ahead would make every later one look late: no command for them
-            check_stamp(stamp, clock_now_s(self))
+            self.stamps.check("feedback", stamp, clock_now_s(self))
         except RejectedMessage as exc:
             tally(self.counters, "rejected_feedback_stamps")
             self.get_logger().warn(f"rejected feedback: {exc}", throttle_duration_sec=1.0)

@@ -46,6 +46,7 @@ from omniguide_core.stamps import StampOrder, order_of
 from omniguide_ros.convert import (
     WHEEL_NAMES,
     RejectedMessage,
+    StampGuard,
     bounded_vector,
     check_stamp,
     clock_now_s,
@@ -91,6 +92,7 @@ class BridgeNode(Node):
         self.commands_seen = False
         self.watchdog_tripped = False
         self.last_tick = time.monotonic()
+        self.stamps = StampGuard()
         self.counters = {"periods": 0, "commands": 0, "rejected_commands": 0, "rejected_wheel_states": 0,
                          "watchdog_trips": 0, "saturated_commands": 0, "brake_applications": 0,
                          "late_wheel_states": 0, "time_jumps_back": 0, "sim_timeouts": 0, "wheel_slips": 0}
@@ -148,7 +150,7 @@ class BridgeNode(Node):
             self.sim_silent = False
             self.get_logger().info("/sim/wheel_states back")
         try:   # a period far ahead would make every later one look late: the latch only moves forward
-            stamp = check_stamp(time_to_sec(msg.header.stamp), clock_now_s(self))
+            stamp = self.stamps.check("/sim/wheel_states", time_to_sec(msg.header.stamp), clock_now_s(self))
         except RejectedMessage as exc:
             tally(self.counters, "rejected_wheel_stamps")
             self.get_logger().warn(f"rejected: /sim/wheel_states {exc}", throttle_duration_sec=1.0)

@@ -39,7 +39,7 @@ from omniguide_core.localization.reading_schedule import outages_from_flat
 from omniguide_core.localization.tag_radios import NEW, RESEND, TagRadio, TagRadios
 from omniguide_core.localization.validation import LocalizationError
 from omniguide_core.node_params import ZIGBEE_EMULATOR
-from omniguide_ros.convert import RejectedMessage, check_stamp, clock_now_s, odometry_to_state, sec_to_time, tally
+from omniguide_ros.convert import RejectedMessage, StampGuard, clock_now_s, odometry_to_state, sec_to_time, tally
 from omniguide_ros.params import declare_and_read
 from omniguide_ros.runtime import ConfigError, main_for, wall_timer
 
@@ -80,6 +80,7 @@ class ZigbeeEmulatorNode(Node):
         environment = self.radios.environment
         for tag in self.radios:
             self.counters.update({f"{key}_tag_{tag.index}": 0 for key in PER_TAG_COUNTERS})
+        self.stamps = StampGuard()
         self.pub = self.create_publisher(PointCloud, RSSI_TOPIC, RELIABLE)
         self.pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         for tag in self.radios:
@@ -108,7 +109,7 @@ class ZigbeeEmulatorNode(Node):
         # own /robot_N/clock), and check_stamp refuses only stamps ahead of the clock (or negative):
         # sim stamps, which start at 0, are never ahead of a wall clock, so none is refused.
         try:
-            check_stamp(stamp, clock_now_s(self))
+            self.stamps.check(tag.topic, stamp, clock_now_s(self))
         except RejectedMessage as exc:
             tally(self.counters, "rejected_truth_stamps")
             self.get_logger().warn(f"rejected ground truth: {exc}", throttle_duration_sec=1.0)

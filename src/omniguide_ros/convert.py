@@ -108,20 +108,45 @@ def clock_now_s(node) -> float:
     return node.get_clock().now().nanoseconds * 1e-9
 
 
-def check_stamp(stamp_s: float, now_s: float, max_lead_s: float = MAX_STAMP_LEAD_S) -> float:
+def check_stamp(stamp_s: float, now_s: float, max_lead_s: float = MAX_STAMP_LEAD_S,
+                newest_s: float | None = None) -> float:
     """``stamp_s``, unless it is negative (no time of a graph whose clock starts at 0) or more than
-    ``max_lead_s`` ahead of ``now_s`` (the receiving node's clock): RejectedMessage then.
+    ``max_lead_s`` ahead of ``now_s``, the receiving node's clock: RejectedMessage then.
 
-    A clock still at 0 has not started (no /clock yet: rclpy reads 0 until the first one), and
-    nothing can be judged ahead of it. A node whose /clock subscription matched after its inputs'
-    (an EKF joining a running graph, discovery late on a loaded machine) would otherwise refuse
-    every message beyond 1 s until its first /clock: CI saw an EKF lose 0.4 s of wheel states so."""
+    A clock still at 0 has not started: rclpy reads 0 until a node's first /clock, and which of a
+    node's subscriptions is served first is the executor's choice. Refusing by that 0 would lose
+    every message beyond 1 s until the first /clock (CI saw an EKF lose 0.4 s of wheel states so);
+    judging nothing would take a far-future stamp for the node's time, every later message then
+    late (seen on the events executor). So before the clock, a stamp is judged against
+    ``newest_s``, the newest one the node accepted on that topic (:class:`StampGuard` keeps it):
+    a topic's stamps step from period to period. Only a first message before any /clock cannot be
+    judged."""
     if stamp_s < 0.0:
         raise RejectedMessage(f"negative stamp {stamp_s:.9g} s")
-    if now_s > 0.0 and stamp_s > now_s + max_lead_s:
-        raise RejectedMessage(f"stamp {stamp_s:.9g} s is {stamp_s - now_s:.6g} s ahead of the clock "
+    if now_s > 0.0:
+        reference, what = now_s, "the clock"
+    elif newest_s is not None:
+        reference, what = newest_s, "the newest stamp on its topic (no /clock yet)"
+    else:
+        return stamp_s
+    if stamp_s > reference + max_lead_s:
+        raise RejectedMessage(f"stamp {stamp_s:.9g} s is {stamp_s - reference:.6g} s ahead of {what} "
                               f"(at most {max_lead_s:g} s)")
     return stamp_s
+
+
+class StampGuard:
+    """:func:`check_stamp` per topic (or any key), each judged against the node's clock and the
+    newest stamp accepted under its key."""
+
+    def __init__(self) -> None:
+        self.newest: dict[str, float] = {}
+
+    def check(self, key: str, stamp_s: float, now_s: float, max_lead_s: float = MAX_STAMP_LEAD_S) -> float:
+        check_stamp(stamp_s, now_s, max_lead_s, self.newest.get(key))
+        if stamp_s > self.newest.get(key, -1.0):
+            self.newest[key] = stamp_s
+        return stamp_s
 
 
 def bounded_vector(values, length: int, what: str, limit: float = MAX_ABS_STATE) -> np.ndarray:

@@ -513,9 +513,21 @@ TRUTH_PERIOD_S = 0.1
 
 @pytest.fixture(scope="module")
 def emulator_run(ros_env, tmp_path_factory) -> Run:
+    return emulator_battery(ros_env, tmp_path_factory.mktemp("zigbee_emulator"), with_clock=True)
+
+
+@pytest.fixture(scope="module")
+def emulator_before_clock_run(ros_env, tmp_path_factory) -> Run:
+    """The same battery with no /clock at all: which of a node's subscriptions the executor serves
+    first is its choice, so a node must judge stamps before its first /clock too (check_stamp
+    against the newest stamp on the topic). Judging nothing, an emulator took the +1e6 s stamp
+    for its time and counted every good period after it late."""
+    return emulator_battery(ros_env, tmp_path_factory.mktemp("zigbee_emulator_no_clock"), with_clock=False)
+
+
+def emulator_battery(ros_env, out: Path, with_clock: bool) -> Run:
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import PointCloud
-    out = tmp_path_factory.mktemp("zigbee_emulator")
     params_file, _ = params_for(out, FUSED)
     began = time.monotonic()
     with rig(ros_env, out, ["zigbee_emulator"], params_file, {"/zigbee/rssi": PointCloud},
@@ -524,7 +536,8 @@ def emulator_run(ros_env, tmp_path_factory) -> Run:
 
         def period(k: int, *before) -> float:
             t = k * TRUTH_PERIOD_S
-            r.tick(t)
+            if with_clock:
+                r.tick(t)
             r.send("/sim/ground_truth", *before, odometry(t))
             good.append(t)
             return t
@@ -760,8 +773,8 @@ EXPECTED_COUNTERS: dict[str, dict[str, int]] = {
                   "rejected_rssi_malformed_message": 3, "rejected_rssi_stamp": N_BAD_STAMPS},
     "ekf_loose": {**EKF_COMMON, "rejected_fix_invalid": len(BAD_FIXES), "rejected_fix_stamp": N_BAD_STAMPS},
 }
-RUNS = ["simulator_run", "bridge_run", "controller_run", "emulator_run", "localizer_run", "ekf_tight_run",
-        "ekf_loose_run"]
+RUNS = ["simulator_run", "bridge_run", "controller_run", "emulator_run", "emulator_before_clock_run",
+        "localizer_run", "ekf_tight_run", "ekf_loose_run"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -841,10 +854,12 @@ def test_controller_answers_exactly_the_good_feedback_and_starts_at_the_good_ini
     assert (end.x, end.y) == pytest.approx((POSE[0] + 0.3, POSE[1]), abs=1e-6)
 
 
-def test_emulator_reads_only_on_good_truth_stamps(emulator_run):
+@pytest.mark.parametrize("run_name", ["emulator_run", "emulator_before_clock_run"])
+def test_emulator_reads_only_on_good_truth_stamps(request, run_name):
+    emulator_run: Run = request.getfixturevalue(run_name)
     good = set(round(t, 6) for t in emulator_run.facts["good"])
     stamps = [round(gh.stamp_s(m), 6) for m in emulator_run.outputs["/zigbee/rssi"]]
-    report(f"zigbee_emulator: {len(stamps)} /zigbee/rssi messages on {len(good)} good stamps")
+    report(f"zigbee_emulator ({run_name}): {len(stamps)} /zigbee/rssi messages on {len(good)} good stamps")
     assert stamps and set(stamps) <= good
 
 
@@ -881,6 +896,7 @@ def test_the_shared_checks_refuse_what_the_batteries_send():
     from omniguide_ros.convert import (
         MAX_SCHEDULE_LEAD_S,
         RejectedMessage,
+        StampGuard,
         bounded_vector,
         check_stamp,
         checked_map_pose,
@@ -891,8 +907,21 @@ def test_the_shared_checks_refuse_what_the_batteries_send():
         with pytest.raises(RejectedMessage):
             check_stamp(stamp_s, now)
     assert check_stamp(60.0, 1.0, MAX_SCHEDULE_LEAD_S) == 60.0
-    # a clock at 0 has not started (no /clock yet): nothing is ahead of it
+    # a clock at 0 has not started (no /clock yet): a stamp is judged against the topic's newest,
+    # and a node's first message, with neither, cannot be judged
     assert check_stamp(5.0 + FUTURE_S, 0.0) == 5.0 + FUTURE_S
+    assert check_stamp(5.9, 0.0, newest_s=5.0) == 5.9
+    with pytest.raises(RejectedMessage, match="newest stamp"):
+        check_stamp(5.0 + FUTURE_S, 0.0, newest_s=5.0)
+    with pytest.raises(RejectedMessage, match="the clock"):     # once the clock runs, the clock judges
+        check_stamp(7.0, 5.0, newest_s=6.5)
+    guard = StampGuard()
+    assert [guard.check("/a", t, 0.0) for t in (0.0, 0.1, 0.2)] == [0.0, 0.1, 0.2]
+    with pytest.raises(RejectedMessage):
+        guard.check("/a", 0.3 + FUTURE_S, 0.0)
+    assert guard.newest == {"/a": 0.2}                       # a refused stamp does not move it
+    assert guard.check("/a", 0.1, 0.0) == 0.1 and guard.newest == {"/a": 0.2}   # late: the node's call
+    assert guard.check("/b", 0.5 + FUTURE_S, 0.0) == 0.5 + FUTURE_S   # each key its own
     for _, values in BAD_ARRAYS:
         with pytest.raises(RejectedMessage):
             bounded_vector(values, 4, "wheels")
