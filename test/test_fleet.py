@@ -166,6 +166,16 @@ EKF_STATUS = "omniguide_localization: ekf"
 FUSED_RMS_BOUND_CM = 12.0   # measured 8.98 (robot 1, as alone) and 5.09 cm (robot 2)
 
 
+def ekf_timing(ekf: dict[str, str]) -> tuple[int, int]:
+    """(late readings, late initial poses) of an EKF's last /diagnostics."""
+    return int(ekf["late"]), int(ekf["late_resets"])
+
+
+def stamped_pose(msg) -> tuple[float, float, float, float]:
+    p = msg.pose.pose
+    return gh.stamp_s(msg), p.position.x, p.position.y, p.orientation.z
+
+
 def rssi_by_tag(topics: dict) -> dict[int, int]:
     """Readings per tag id on /zigbee/rssi (no tag_id channel: tag 0)."""
     counts: dict[int, int] = {}
@@ -183,7 +193,8 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
     with gh.wall_clock_bound(RUN_TIMEOUT_S, "fused fleet of 2"):
         two = fleet.run_fleet("experiment_line", tmp_path / "fleet", 2, list(FUSED_RUN), list(ROBOT_2_ELSEWHERE))
     from omniguide_cli.bag import read_messages
-    alone_rssi = rssi_by_tag(read_messages(tmp_path / "one" / "bag", ["/zigbee/rssi"]))
+    alone = read_messages(tmp_path / "one" / "bag", ["/zigbee/rssi", "/diagnostics", "/localization/initial_pose"])
+    alone_rssi = rssi_by_tag(alone)
     fleet_rssi = {int(k): v for k, v in two["readings_by_tag"].items()}
     cost = two["cost"]
     report(f"b experiment_line fused 10 s: fused rms {one['localization']['fused_rms_cm']!r} cm alone / "
@@ -191,7 +202,7 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
            + f" cm fleet; readings alone {alone_rssi}, fleet {fleet_rssi}; emulator {cost['zigbee_emulator_cpu_s']} CPU s; "
            + ", ".join(f"{k} {c['cpu_s_per_sim_s']:.2f} CPU s per sim s {c['cpu_s_by_node']}" for k, c in cost["per_robot"].items()))
     assert set(fleet_rssi) == {0, 1}
-    lates = []
+    timing = [ekf_timing(gh.diagnostic_values(alone["/diagnostics"], EKF_STATUS))]   # alone, robot 1, robot 2
     for k in (1, 2):
         metrics = robot_metrics(tmp_path / "fleet", k)
         topics = bag_of(tmp_path / "fleet", k)
@@ -202,19 +213,26 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
                              if int({c.name: list(c.values) for c in msg.channels}["tag_id"][0]) == other)
         # its last /diagnostics (1 Hz wall) may precede the last few messages
         assert 0.95 * other_messages <= int(ekf["other_tag_messages"]) <= other_messages, (k, ekf)
-        lates.append(int(ekf["late"]))
+        timing.append(ekf_timing(ekf))
         assert metrics["bag"]["lost_messages"] == 0 and metrics["control"]["missed_periods"] == 0
         assert metrics["localization"]["init_error_cm"] < 25.0, metrics["localization"]
         assert metrics["localization"]["fused_rms_cm"] < FUSED_RMS_BOUND_CM, metrics["localization"]
         _, fused = topics[f"/robot_{k}/odometry/filtered"][-1]
         assert (fused.header.frame_id, fused.child_frame_id) == ("map", f"robot_{k}/base_link")
-    # Robot 1 is the one-robot run, reading for reading, while no reading came late (README: the
-    # lockstep fused loop repeats as long as every reading reaches the EKF within rssi_delay_s).
+    # The localizer's initial pose is a function of the stamps alone (its readings and odometry are
+    # the one-robot run's up to it), however late a loaded machine delivers them.
+    initial = {"alone": stamped_pose(alone["/localization/initial_pose"][-1][1]),
+               "robot_1": stamped_pose(bag_of(tmp_path / "fleet", 1)["/robot_1/localization/initial_pose"][-1][1])}
+    report(f"b EKF (late readings, late initial poses) alone / robot 1 / robot 2: {timing}; initial poses {initial}")
+    assert initial["robot_1"] == initial["alone"]
+    # Robot 1 is the one-robot run, reading for reading, while in both runs every reading reached the
+    # EKF within rssi_delay_s and the initial pose before its stamp (README: the lockstep fused loop
+    # repeats so): a late one is applied at a later period, and the periods between went out without it.
     robot_1 = robot_metrics(tmp_path / "fleet", 1)["localization"]["fused_rms_cm"]
-    if lates == [0, 0]:
+    if timing[0] == timing[1] == (0, 0):
         assert robot_1 == one["localization"]["fused_rms_cm"]
     else:
-        assert robot_1 == pytest.approx(one["localization"]["fused_rms_cm"], abs=1.0), lates
+        assert robot_1 == pytest.approx(one["localization"]["fused_rms_cm"], abs=1.0), timing
     # Tag 0 draws what the one-robot emulator drew: as many readings (its route may differ by the
     # late readings' few millimetres, which moves no reading across the sensitivity).
     assert fleet_rssi[0] == alone_rssi[0]

@@ -20,7 +20,8 @@ in ``late`` on /diagnostics.
 
 Before an initial pose, the filter dead-reckons from ``initial_pose_guess`` with a large covariance
 and fuses nothing (the controller needs a pose to execute the initialization move). Resets: a
-/localization/initial_pose (at the period of its stamp), an RViz /initialpose and the /ekf/reset
+/localization/initial_pose (at the period of its stamp; one that comes after that period went out at
+the next, counted in ``late_resets``), an RViz /initialpose and the /ekf/reset
 service (back to the last initial pose). Without an accepted ZigBee update for ``zigbee_timeout_s``
 the filter predicts only, and /diagnostics says so.
 
@@ -62,8 +63,8 @@ from omniguide_ros.convert import (
     MAX_SCHEDULE_LEAD_S,
     MAX_STAMP_LEAD_S,
     RejectedMessage,
+    StampGuard,
     bounded_vector,
-    check_stamp,
     checked_covariance,
     checked_map_pose,
     clock_now_s,
@@ -132,6 +133,7 @@ class EkfNode(Node):
         self.initialized = not p["require_initial_pose"]
         self.last_initial = self.guess
         self.last_stamp: float | None = None
+        self.stamps = StampGuard()
         self.last_omega = np.zeros(4)
         self.last_reset_applied: float | None = None
         self.last_output: Odometry | None = None
@@ -251,7 +253,7 @@ class EkfNode(Node):
                           max_lead_s: float = MAX_STAMP_LEAD_S) -> bool:
         """True (counted as rejected_<counter>, warned) when check_stamp refuses ``stamp``."""
         try:
-            check_stamp(stamp, clock_now_s(self), max_lead_s)
+            self.stamps.check(topic, stamp, clock_now_s(self), max_lead_s)
         except RejectedMessage as exc:
             add_counts(self.rejected, {counter: 1})
             self.get_logger().warn(f"rejected {topic}: {exc}", throttle_duration_sec=1.0)
@@ -329,15 +331,15 @@ class EkfNode(Node):
     def on_rviz_initial_pose(self, msg: PoseWithCovarianceStamped) -> None:
         initial = self.initial_pose_from(msg, "rviz_initialpose")
         if initial is not None:
-            self.schedule_reset(0.0, *initial, "/initialpose")     # now: RViz stamps wall time
+            self.schedule_reset(None, *initial, "/initialpose")     # now: RViz stamps wall time
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self.schedule_reset(0.0, *self.last_initial, "/ekf/reset")
+        self.schedule_reset(None, *self.last_initial, "/ekf/reset")
         response.success = True
         response.message = f"reset to {np.round(self.last_initial[0], 3).tolist()} at the next period"
         return response
 
-    def schedule_reset(self, stamp: float, pose: np.ndarray, covariance: np.ndarray, source: str) -> None:
+    def schedule_reset(self, stamp: float | None, pose: np.ndarray, covariance: np.ndarray, source: str) -> None:
         self.filter.schedule_reset(stamp, pose, covariance)
         self.last_initial = (pose, covariance)
         self.initialized = True
@@ -364,7 +366,8 @@ class EkfNode(Node):
                 values.update({f"reader {reader} {key}": value for key, value in health.items()})
             quarantined = [f"{reader} {h['state']}" for reader, h in status["readers"].items()
                            if h["state"] != READER_OK]
-        values.update({"too_old": f.too_old, "late": f.late, "discarded_before_reset": f.discarded_before_reset,
+        values.update({"too_old": f.too_old, "late": f.late, "late_resets": f.late_resets,
+                       "discarded_before_reset": f.discarded_before_reset,
                        "replayed_periods": f.replayed_periods, "wheel_gaps": f.gaps, "slip_periods": f.filter.slip_periods,
                        "wheel_slip": self.slip_watch.slipping,
                        "slip_detection": "on" if self.wheel_cmd_volts is not None else SLIP_DETECTION_OFF})

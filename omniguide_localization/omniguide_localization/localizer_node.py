@@ -42,7 +42,7 @@ from omniguide_core.localization.validation import LocalizationError
 from omniguide_core.node_params import LOCALIZER
 from omniguide_ros.convert import (
     RejectedMessage,
-    check_stamp,
+    StampGuard,
     clock_now_s,
     odometry_to_state,
     pose_to_msg,
@@ -97,6 +97,7 @@ class LocalizerNode(Node):
         except LocalizationError as exc:
             raise ConfigError(str(exc)) from exc
         self.last_stamp: float | None = None
+        self.stamps = StampGuard()
         self.start_requested = p["auto_initialize"] and self.sequencer is not None
         self.attempts_left = p["init_max_attempts"]
         self.state = "idle"
@@ -140,7 +141,7 @@ class LocalizerNode(Node):
             return
         stamp = time_to_sec(msg.header.stamp)
         try:   # a stamp far ahead would put every later reading out of order: no fix, no initialization
-            check_stamp(stamp, clock_now_s(self))
+            self.stamps.check(RSSI_TOPIC, stamp, clock_now_s(self))
         except RejectedMessage as exc:
             add_counts(self.rejected, {"stamp": 1})
             self.get_logger().warn(f"rejected /zigbee/rssi: {exc}", throttle_duration_sec=1.0)
@@ -171,7 +172,7 @@ class LocalizerNode(Node):
             self.get_logger().warn(f"rejected /odom: {exc}", throttle_duration_sec=1.0)
             return
         try:   # a stamp far ahead would end the wait for the odometry at once, on motion never seen
-            check_stamp(stamp, clock_now_s(self))
+            self.stamps.check("odom", stamp, clock_now_s(self))
         except RejectedMessage as exc:
             add_counts(self.rejected, {"odometry_stamp": 1})
             self.get_logger().warn(f"rejected /odom: {exc}", throttle_duration_sec=1.0)
@@ -265,7 +266,10 @@ class LocalizerNode(Node):
                                f"from t={event.t_start:.2f} s ({event.duration:.1f} s)")
 
     def publish_initial_pose(self, done: InitDone, stamp: float) -> None:
-        t_pub = max(done.result.t, stamp) + self.p["init_publish_lead_s"]
+        # By the stamps alone: the message that completed it (the last reading, or the odometry
+        # catching up with it) is whichever topic the executor served first, and a stamp one
+        # odometry period later would move the EKF's reset, so a lockstep run would not repeat.
+        t_pub = done.t_ready + self.p["init_publish_lead_s"]
         pose, covariance = done.pose, done.covariance
         self.pub_initial.publish(make_pose_with_covariance(sec_to_time(t_pub), pose, covariance))
         self.counters["init_done"] += 1

@@ -253,6 +253,8 @@ def test_the_refined_initialization_is_the_same_in_any_arrival_order_of_its_two_
     reference = results["odometry_first"][1]
     for order, (_, done) in results.items():
         assert done.result.t == reference.result.t, order
+        # the stamp it is published at: the last reading's, whichever topic completed it
+        assert done.t_ready == reference.result.t, order
         np.testing.assert_array_equal(done.pose, reference.pose, err_msg=order)
         np.testing.assert_array_equal(done.covariance, reference.covariance, err_msg=order)
 
@@ -331,7 +333,10 @@ def test_a_scheduled_reset_happens_at_its_period_and_discards_older_measurements
     _drive(lagged, 1, omega, start=70)
     assert lagged.t_reset == pytest.approx(0.70)
     assert np.array_equal(lagged.pose, [5.0, 6.0, 1.0])
-    assert lagged.discarded_before_reset == 1
+    assert lagged.discarded_before_reset == 1 and lagged.late_resets == 0
+    lagged.schedule_reset(0.70, [1.0, 1.0, 0.0], np.eye(3) * 1e-3)   # its period went out: at the next
+    _drive(lagged, 1, omega, start=71)
+    assert lagged.t_reset == pytest.approx(0.71) and lagged.late_resets == 1
 
 
 # --------------------------------------------------------------------------------------------

@@ -345,11 +345,18 @@ class GoalEvent:
 class InitDone:
     """Steps 1-5 finished: the thesis's result and, when refinement ran, the refined pose (what to
     publish). ``pose``/``covariance`` are the ones to use; ``refine_error`` says why refinement did
-    not run, if it did not."""
+    not run, if it did not. ``t_ready``: the stamp the pose was complete at, a function of the
+    stamps alone (the last reading's, or, when the odometry never came, the stamp of the reading
+    that gave up on it), never of which topic's message happened to arrive first."""
 
     result: PoseInitResult
     refined: Optional["RefinedPose"]
     refine_error: Optional[str] = None
+    t_ready: Optional[float] = None
+
+    def __post_init__(self) -> None:
+        if self.t_ready is None:
+            object.__setattr__(self, "t_ready", self.result.t)
 
     @property
     def pose(self) -> np.ndarray:
@@ -433,7 +440,7 @@ class InitSequencer:
             return []
         if self._result is not None:        # waiting for the odometry to catch up
             if t - self._result.t >= self.odometry_wait_s:
-                return [self._finish(no_odometry=True)]
+                return [self._finish(no_odometry_at=t)]
             return []
         events: list = []
         init = self.initializer
@@ -464,13 +471,14 @@ class InitSequencer:
                 events.append(self._finish())
         return events
 
-    def _finish(self, no_odometry: bool = False) -> InitDone:
+    def _finish(self, no_odometry_at: Optional[float] = None) -> InitDone:
         result, self._result = self._result, None
         self.active = False
         if not self.refine:
             return InitDone(result, None)
-        if no_odometry:
-            return InitDone(result, None, f"no odometry up to t={result.t:.2f} s: thesis result unrefined")
+        if no_odometry_at is not None:
+            return InitDone(result, None, f"no odometry up to t={result.t:.2f} s: thesis result unrefined",
+                            t_ready=no_odometry_at)
         try:
             t_odom = np.array([t for t, _ in self.odometry])
             poses = np.array([p for _, p in self.odometry])

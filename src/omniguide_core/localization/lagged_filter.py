@@ -69,7 +69,9 @@ class LaggedPoseFilter:
     the history is dropped and counted in ``too_old``.
 
     A reset (initial pose) can be scheduled at a stamp: it takes effect at the first period at or
-    after it, and measurements stamped before it are discarded.
+    after it, and measurements stamped before it are discarded. One scheduled after its period went
+    out takes effect at the next period, counted in ``late_resets``: the estimates published in
+    between had no reset, so a lockstep run with a late reset need not repeat either.
     """
 
     def __init__(self, pose_filter: PoseFilter, delay_s: float, history_s: float) -> None:
@@ -85,6 +87,7 @@ class LaggedPoseFilter:
         self.t_reset: Optional[float] = None
         self.too_old = 0
         self.late = 0
+        self.late_resets = 0
         self.discarded_before_reset = 0
         self.replayed_periods = 0
         self.gaps = 0
@@ -114,9 +117,12 @@ class LaggedPoseFilter:
         self._count += 1
         bisect.insort(self._pending, _Pending(float(t), self._count, apply))
 
-    def schedule_reset(self, t: float, pose, covariance) -> None:
-        """Reset to (pose, covariance) at the first period with stamp >= t."""
-        self._scheduled_reset = (float(t), np.asarray(pose, dtype=float), np.asarray(covariance, dtype=float))
+    def schedule_reset(self, t: Optional[float], pose, covariance) -> None:
+        """Reset to (pose, covariance) at the first period with stamp >= t (None: the next period)."""
+        if t is not None and self.t is not None and t <= self.t + _TIME_EPS:
+            self.late_resets += 1
+        self._scheduled_reset = (-math.inf if t is None else float(t), np.asarray(pose, dtype=float),
+                                 np.asarray(covariance, dtype=float))
 
     def reset_now(self, pose, covariance) -> None:
         """Reset at the last period (or at t = 0 before the first)."""
