@@ -189,7 +189,10 @@ def test_hz_measures_the_publish_rate(live_graph):
     assert last.startswith("\tmin: ") and "max: " in last and "std dev: " in last
     assert last.endswith("window: 200")
     interval_min, interval_max = (float(last.split(f"{k}: ")[1].split("s")[0]) for k in ("min", "max"))
-    assert interval_min <= 1 / rates[-1] <= interval_max
+    # min and max are printed to 3 decimals (ros2cli's format): the mean interval lies within half
+    # a digit of that band, e.g. 1 / 199.986 Hz = 0.0050004 s against a "max: 0.005s"
+    half_digit = 0.0005
+    assert interval_min - half_digit <= 1 / rates[-1] <= interval_max + half_digit
 
 
 @pytest.mark.ros
