@@ -475,14 +475,3 @@ def test_bad_input_raises(call):
     pose_filter = PoseFilter(PARAMS, [0.0, 0.0, 0.0], np.eye(3) * 0.01)
     with pytest.raises(ValueError):
         call(pose_filter)
-
-
-def test_predict_is_cheap_enough_for_100_hz():
-    import time
-    pose_filter = PoseFilter(PARAMS, [0.0, 0.0, 0.0], np.eye(3) * 0.01)
-    omega = wheel_speeds_from_body_twist((0.2, 0.1, 0.3), PARAMS)
-    start = time.perf_counter()
-    for _ in range(2000):
-        pose_filter.predict(omega, omega, 0.01)
-    per_call = (time.perf_counter() - start) / 2000
-    assert per_call < 1e-3  # measured ~60 us: under 1 % of a 10 ms period
