@@ -203,10 +203,12 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
             gh.wait_for(lambda: gh.sim_time(probe) > restarted_sim + 1.0 and ekf_says("ok"), 90.0, "the EKF fuses again")
             back_sim = gh.sim_time(probe)
             # Now the EKF dies: the controller must not drive on its last pose.
-            ekf_killed_sim = gh.sim_time(probe)
             ekf_killed_wall = _kill(nodes, "ekf")
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", ekf_killed_wall)) is not None
-                        and s.message.startswith("feedback timeout"), 10.0, "the controller's feedback timeout")
+                        and s.message.startswith("feedback timeout"), 60.0, "the controller's feedback timeout")
+            # Its death in sim time is its last estimate's stamp: the probe's own view of the loop
+            # (its latest ground truth) lags the loop by however busy the machine is.
+            ekf_killed_sim = gh.stamp_s(probe.received("/odometry/filtered")[-1][1])
             gh.wait_for(lambda: gh.sim_time(probe) >= ekf_killed_sim + 2.5, 60.0, "2.5 s of sim after the EKF died")
             assert nodes.alive("controller") and nodes.alive("bridge") and nodes.alive("simulator")
             controller_log, bridge_log = nodes.log("controller"), nodes.log("bridge")
@@ -227,8 +229,8 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
            f"{back_sim:.2f} s; fused error max {fused_error(1.0, killed_sim) * 100:.1f} cm before, "
            f"{fused_error(killed_sim, back_sim) * 100:.1f} cm while predicting, "
            f"{fused_error(back_sim - 1.0, ekf_killed_sim) * 100:.1f} cm after")
-    report(f"b EKF killed at sim {ekf_killed_sim:.2f} s at {v_at_kill:.3f} m/s: below 1 cm/s {stopped_after:.2f} s "
-           f"(sim) later")
+    report(f"b EKF killed after its last estimate at sim {ekf_killed_sim:.2f} s, at {v_at_kill:.3f} m/s: below "
+           f"1 cm/s {stopped_after:.2f} s (sim) later")
     assert predict_only_sim - killed_sim <= zigbee_timeout_s + 3.0   # the timeout plus a fix window and a diagnostic period
     assert fused_error(killed_sim, back_sim) < B_PREDICTING_ERROR_MAX_M
     assert fused_error(back_sim - 1.0, ekf_killed_sim) < B_FUSED_AGAIN_ERROR_MAX_M
@@ -356,7 +358,7 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
             killed_wall = _kill(nodes, "bridge")
             killed_sim = gh.sim_time(probe)   # the probe's clock: it may lag; the last command says (below)
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", killed_wall)) is not None
-                        and s.message.startswith("feedback timeout"), 10.0, "the controller's feedback timeout")
+                        and s.message.startswith("feedback timeout"), 60.0, "the controller's feedback timeout")
             gh.wait_for(lambda: gh.sim_time(probe) >= killed_sim + 3.0, 30.0, "3 s of sim after the bridge died")
             settled_wall = time.monotonic()
             sim_status = gh.wait_for(lambda: _diag_status(probe, "omniguide_sim:", settled_wall), 5.0,
