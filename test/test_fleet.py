@@ -203,6 +203,7 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
            + ", ".join(f"{k} {c['cpu_s_per_sim_s']:.2f} CPU s per sim s {c['cpu_s_by_node']}" for k, c in cost["per_robot"].items()))
     assert set(fleet_rssi) == {0, 1}
     timing = [ekf_timing(gh.diagnostic_values(alone["/diagnostics"], EKF_STATUS))]   # alone, robot 1, robot 2
+    initial = {"alone": stamped_pose(alone["/localization/initial_pose"][-1][1])}
     for k in (1, 2):
         metrics = robot_metrics(tmp_path / "fleet", k)
         topics = bag_of(tmp_path / "fleet", k)
@@ -214,6 +215,7 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
         # its last /diagnostics (1 Hz wall) may precede the last few messages
         assert 0.95 * other_messages <= int(ekf["other_tag_messages"]) <= other_messages, (k, ekf)
         timing.append(ekf_timing(ekf))
+        initial[f"robot_{k}"] = stamped_pose(topics[f"/robot_{k}/localization/initial_pose"][-1][1])
         assert metrics["bag"]["lost_messages"] == 0 and metrics["control"]["missed_periods"] == 0
         assert metrics["localization"]["init_error_cm"] < 25.0, metrics["localization"]
         assert metrics["localization"]["fused_rms_cm"] < FUSED_RMS_BOUND_CM, metrics["localization"]
@@ -221,8 +223,6 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
         assert (fused.header.frame_id, fused.child_frame_id) == ("map", f"robot_{k}/base_link")
     # The localizer's initial pose is a function of the stamps alone (its readings and odometry are
     # the one-robot run's up to it), however late a loaded machine delivers them.
-    initial = {"alone": stamped_pose(alone["/localization/initial_pose"][-1][1]),
-               "robot_1": stamped_pose(bag_of(tmp_path / "fleet", 1)["/robot_1/localization/initial_pose"][-1][1])}
     report(f"b EKF (late readings, late initial poses) alone / robot 1 / robot 2: {timing}; initial poses {initial}")
     assert initial["robot_1"] == initial["alone"]
     # Robot 1 is the one-robot run, reading for reading, while in both runs every reading reached the

@@ -351,12 +351,8 @@ class InitDone:
 
     result: PoseInitResult
     refined: Optional["RefinedPose"]
+    t_ready: float
     refine_error: Optional[str] = None
-    t_ready: Optional[float] = None
-
-    def __post_init__(self) -> None:
-        if self.t_ready is None:
-            object.__setattr__(self, "t_ready", self.result.t)
 
     @property
     def pose(self) -> np.ndarray:
@@ -475,10 +471,10 @@ class InitSequencer:
         result, self._result = self._result, None
         self.active = False
         if not self.refine:
-            return InitDone(result, None)
+            return InitDone(result, None, result.t)
         if no_odometry_at is not None:
-            return InitDone(result, None, f"no odometry up to t={result.t:.2f} s: thesis result unrefined",
-                            t_ready=no_odometry_at)
+            return InitDone(result, None, no_odometry_at,
+                            f"no odometry up to t={result.t:.2f} s: thesis result unrefined")
         try:
             t_odom = np.array([t for t, _ in self.odometry])
             poses = np.array([p for _, p in self.odometry])
@@ -488,5 +484,5 @@ class InitSequencer:
                                           self.initializer.calibrations, self.sigma_db,
                                           self.initializer.tag_height, gate_sigma=self.gate_sigma)
         except LocalizationError as exc:
-            return InitDone(result, None, f"refinement failed: {exc}")
-        return InitDone(result, refined)
+            return InitDone(result, None, result.t, f"refinement failed: {exc}")
+        return InitDone(result, refined, result.t)
