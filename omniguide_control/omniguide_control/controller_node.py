@@ -9,7 +9,8 @@ queued behind it have passed and are counted (skipped_backlog, missed_periods), 
 
 Feedback: ``odom`` (/odom, dead reckoning from the bridge), ``fused`` (/odometry/filtered, the EKF),
 or ``truth`` (/sim/ground_truth, for evaluation only). If feedback stops for longer than
-``feedback_timeout_s`` the node commands 0 V and says so, instead of driving on a stale pose.
+``feedback_timeout_s`` (wall) the node commands 0 V and says so (counted: feedback_timeouts),
+instead of driving on a stale pose.
 
 Goals: a /goal_pose in frame 'map' replaces the trajectory at once; one in frame 'base_link' is
 relative to the robot: it is composed with the feedback pose of the first period at or after its
@@ -436,6 +437,7 @@ class ControllerNode(Node):
             return
         if time.monotonic() - self.last_feedback_wall > self.p["feedback_timeout_s"]:
             self.timed_out = True
+            tally(self.counters, "feedback_timeouts")
             self.get_logger().error(f"feedback {FEEDBACK_TOPICS[self.p['feedback']]} silent for more than "
                                     f"{self.p['feedback_timeout_s']} s: commanding 0 V")
             self.last_command = make_joint_state(sec_to_time(self.last_stamp), self.base_frame, WHEEL_NAMES,

@@ -30,6 +30,7 @@ pytestmark = [pytest.mark.ros]
 
 NODE_START_TIMEOUT_S = 90.0
 STOPPED_M_S = 0.01
+D_KILL_AT_M_S = 0.17                # d kills the bridge once the robot is this fast (the line: 0.2 m/s)
 # Bounds near what was measured on bdd678d/2026-12-20 (RESULTS.md's run, then this branch's). The
 # fused errors are lockstep runs, but where in the ZigBee noise a kill and a restart fall depends
 # on wall-clock node start-ups, so they move by a few cm from run to run.
@@ -52,6 +53,12 @@ def _speed(msg) -> float:
     from omniguide_ros.convert import odometry_to_state
     _, _, velocity = odometry_to_state(msg)
     return math.hypot(velocity[0], velocity[1])
+
+
+def _truth_speed(probe) -> float:
+    """The robot's speed in the latest ground truth the probe got (0 before any)."""
+    received = probe.received("/sim/ground_truth")
+    return _speed(received[-1][1]) if received else 0.0
 
 
 def _diag_status(probe, prefix: str, since_wall: float = 0.0):
@@ -354,11 +361,15 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
             probe.record(topic, msg_type)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
-            gh.wait_for(lambda: gh.sim_time(probe) >= 4.0, 30.0, "sim time 4 s")
+            # A robot moving on the line, past its start-up, however slowly a loaded machine's realtime
+            # loop got it there (CI: 0.08 m/s at 3.92 s of sim; quiet: 0.26 m/s at 3.94 s).
+            gh.wait_for(lambda: gh.sim_time(probe) >= 4.0 and _truth_speed(probe) > D_KILL_AT_M_S, 60.0,
+                        f"sim time 4 s and {D_KILL_AT_M_S} m/s")
             killed_wall = _kill(nodes, "bridge")
             killed_sim = gh.sim_time(probe)   # the probe's clock: it may lag; the last command says (below)
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", killed_wall)) is not None
                         and s.message.startswith("feedback timeout"), 60.0, "the controller's feedback timeout")
+            controller_values = {kv.key: kv.value for kv in _diag_status(probe, "omniguide_control:", killed_wall).values}
             gh.wait_for(lambda: gh.sim_time(probe) >= killed_sim + 3.0, 30.0, "3 s of sim after the bridge died")
             settled_wall = time.monotonic()
             sim_status = gh.wait_for(lambda: _diag_status(probe, "omniguide_sim:", settled_wall), 5.0,
@@ -382,4 +393,4 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
     assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= killed_sim + 2.0)
     assert sim_values["command_timeouts"] == "1" and sim_values["brake_applied"] == "True"
     assert "command timeout" in sim_status.message and "no /sim/motor_voltage" in sim_log
-    assert "silent for more than" in controller_log
+    assert "silent for more than" in controller_log and controller_values["feedback_timeouts"] == "1"
