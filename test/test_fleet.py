@@ -26,7 +26,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import graph_helpers as gh  # noqa: E402
 
-from omniguide_cli import fleet  # noqa: E402
+from omniguide_cli import fleet, run_params  # noqa: E402
 from omniguide_cli.supervisor import namespace_ros_args  # noqa: E402
 
 ODOM_RUN = ("controller.feedback=odom", "duration_s=8", "transient_s=2")
@@ -89,6 +89,16 @@ def test_a_robots_nodes_get_its_namespace_clock_frames_and_tag(tmp_path):
     assert [p["ekf"]["tag_id"] for p in params] == [0, 1]
     assert [p["localizer"]["tag_id"] for p in params] == [0, 1]
     assert {p[n]["frame_prefix"] for p in params[1:] for n in ("simulator", "bridge", "controller", "ekf")} == {"robot_2/"}
+    # A fleet's wall-clock fail-safes wait as long as its simulator waits for a period (2 s), where
+    # the one-robot lockstep run's watchdog waits 500 ms and its feedback timeout 0.5 s.
+    one = run_params.build_run_params(scenarios[0], tmp_path / "scenario.yaml", "lockstep")
+    run_params.relax_watchdog_for_lockstep(one)
+    assert (one["bridge"]["watchdog_timeout_ms"], one["controller"]["feedback_timeout_s"]) == (500, 0.5)
+    for p in params:
+        wait_s = p["simulator"]["lockstep_timeout_s"]
+        assert wait_s == 2.0
+        assert p["bridge"]["watchdog_timeout_ms"] == 1000 * wait_s and p["controller"]["feedback_timeout_s"] == wait_s
+        assert p["ekf"]["wheel_cmd_timeout_s"] == wait_s
     emulator = fleet.shared_emulator_params(params)
     base = scenarios[0].seed
     assert emulator["tags"] == ["robot_1", "robot_2"] and emulator["tag_seeds"] == [base, base + 1]
@@ -163,7 +173,14 @@ FUSED_RUN = ("duration_s=10", "transient_s=2")
 # metres off.
 ROBOT_2_ELSEWHERE = ("2:initial_pose=[1.0,3.0,0.0]", "2:trajectory.start=[1.0,3.0]")
 EKF_STATUS = "omniguide_localization: ekf"
+BRIDGE_STATUS = "omniguide_fpga_bridge: sopc"
 FUSED_RMS_BOUND_CM = 12.0   # measured 8.98 (robot 1, as alone) and 5.09 cm (robot 2)
+
+
+def watchdog_trips(diagnostics: list) -> int:
+    """The bridge's watchdog trips in a run's last /diagnostics: a wall-clock fail-safe, which a
+    loaded machine can fire on a live controller; the tripped period runs at 0 V with the brakes."""
+    return int(gh.diagnostic_values(diagnostics, BRIDGE_STATUS)["watchdog_trips"])
 
 
 def ekf_timing(ekf: dict[str, str]) -> tuple[int, int]:
@@ -203,6 +220,7 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
            + ", ".join(f"{k} {c['cpu_s_per_sim_s']:.2f} CPU s per sim s {c['cpu_s_by_node']}" for k, c in cost["per_robot"].items()))
     assert set(fleet_rssi) == {0, 1}
     timing = [ekf_timing(gh.diagnostic_values(alone["/diagnostics"], EKF_STATUS))]   # alone, robot 1, robot 2
+    trips = [watchdog_trips(alone["/diagnostics"])]
     initial = {"alone": stamped_pose(alone["/localization/initial_pose"][-1][1])}
     for k in (1, 2):
         metrics = robot_metrics(tmp_path / "fleet", k)
@@ -215,6 +233,7 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
         # its last /diagnostics (1 Hz wall) may precede the last few messages
         assert 0.95 * other_messages <= int(ekf["other_tag_messages"]) <= other_messages, (k, ekf)
         timing.append(ekf_timing(ekf))
+        trips.append(watchdog_trips(topics[f"/robot_{k}/diagnostics"]))
         initial[f"robot_{k}"] = stamped_pose(topics[f"/robot_{k}/localization/initial_pose"][-1][1])
         assert metrics["bag"]["lost_messages"] == 0 and metrics["control"]["missed_periods"] == 0
         assert metrics["localization"]["init_error_cm"] < 25.0, metrics["localization"]
@@ -222,14 +241,23 @@ def test_b_a_fused_fleet_shares_the_readers_and_each_ekf_fuses_its_own_tag(graph
         _, fused = topics[f"/robot_{k}/odometry/filtered"][-1]
         assert (fused.header.frame_id, fused.child_frame_id) == ("map", f"robot_{k}/base_link")
     # The localizer's initial pose is a function of the stamps alone (its readings and odometry are
-    # the one-robot run's up to it), however late a loaded machine delivers them.
-    report(f"b EKF (late readings, late initial poses) alone / robot 1 / robot 2: {timing}; initial poses {initial}")
-    assert initial["robot_1"] == initial["alone"]
+    # the one-robot run's up to it), however late a loaded machine delivers them, as long as the
+    # loop itself repeated: no watchdog trip braked a period of it. A fleet's watchdog waits as long
+    # as its simulator does (relax_fail_safes_for_fleet), so there a trip is a stall the missed
+    # periods above would have counted; the one-robot run's 500 ms one can trip on a busy machine
+    # (seen in a fleet before its relaxation: a 0.83 s stall, and the initial poses 0.21 um apart).
+    report(f"b EKF (late readings, late initial poses) alone / robot 1 / robot 2: {timing}; bridge watchdog "
+           f"trips {trips}; initial poses {initial}")
+    assert trips[1] == trips[2] == 0
+    if trips[0] == 0:
+        assert initial["robot_1"] == initial["alone"]
+    else:
+        assert initial["robot_1"][0] == initial["alone"][0], initial   # the stamp: the init move's schedule
     # Robot 1 is the one-robot run, reading for reading, while in both runs every reading reached the
     # EKF within rssi_delay_s and the initial pose before its stamp (README: the lockstep fused loop
     # repeats so): a late one is applied at a later period, and the periods between went out without it.
     robot_1 = robot_metrics(tmp_path / "fleet", 1)["localization"]["fused_rms_cm"]
-    if timing[0] == timing[1] == (0, 0):
+    if timing[0] == timing[1] == (0, 0) and trips[0] == 0:
         assert robot_1 == one["localization"]["fused_rms_cm"]
     else:
         assert robot_1 == pytest.approx(one["localization"]["fused_rms_cm"], abs=1.0), timing

@@ -44,7 +44,13 @@ from .orchestrate import (
 )
 from .process_stats import cpu_seconds
 from .progress import Progress
-from .run_params import build_run_params, pace_by_recorder, relax_watchdog_for_lockstep, write_params_file
+from .run_params import (
+    build_run_params,
+    pace_by_recorder,
+    relax_fail_safes_for_fleet,
+    relax_watchdog_for_lockstep,
+    write_params_file,
+)
 from .supervisor import LOOP_TOPICS, namespace_ros_args
 
 ROBOT_NODES = ("simulator", "bridge", "controller", "localizer", "ekf")
@@ -91,6 +97,7 @@ def robot_run_params(k: int, scenario: Scenario, scenario_file: Path, mode: str)
     params = build_run_params(scenario, scenario_file, mode)
     if mode == "lockstep":
         relax_watchdog_for_lockstep(params)
+        relax_fail_safes_for_fleet(params)
     pace_by_recorder(params, mode, recorded=True)
     for name in ROBOT_NODES:
         params[name]["frame_prefix"] = f"robot_{k}/"

@@ -130,6 +130,23 @@ def relax_watchdog_for_lockstep(node_params: dict[str, dict[str, Any]]) -> None:
     follow_bridge_watchdog(node_params)
 
 
+def relax_fail_safes_for_fleet(node_params: dict[str, dict[str, Any]]) -> None:
+    """A lockstep fleet robot's bridge watchdog and controller feedback timeout wait as long as
+    its simulator waits for a period's answer, ``lockstep_timeout_s`` (in place).
+
+    N robots' loops share the machine's cores, so a live node stalls N times as long as in a
+    one-robot run: a fleet of 2 on a busy 2-core machine held a controller for 0.83 s of wall
+    time, past the 500 ms of :func:`relax_watchdog_for_lockstep`, and the trip braked robot 1 at
+    the start of its initialization move, so it no longer repeated the one-robot run. A stall
+    past lockstep_timeout_s is a missed period, counted, whatever these two do. The one-robot run
+    keeps the shorter fail-safes its link-fault tests stop the robot with."""
+    wait_s = float(node_params["simulator"]["lockstep_timeout_s"])
+    bridge, controller = node_params["bridge"], node_params["controller"]
+    bridge["watchdog_timeout_ms"] = max(int(bridge["watchdog_timeout_ms"]), int(round(1000.0 * wait_s)))
+    controller["feedback_timeout_s"] = max(float(controller["feedback_timeout_s"]), wait_s)
+    follow_bridge_watchdog(node_params)
+
+
 def write_params_file(path: Path, node_params: dict[str, dict[str, Any]]) -> None:
     document = {name: {"ros__parameters": params} for name, params in node_params.items()}
     path.write_text(yaml.safe_dump(document, sort_keys=False))
