@@ -134,8 +134,8 @@ def relax_fail_safes_for_fleet(node_params: dict[str, dict[str, Any]]) -> None:
     """A lockstep fleet robot's bridge watchdog and controller feedback timeout wait as long as
     its simulator waits for a period's answer, ``lockstep_timeout_s`` (in place).
 
-    N robots' loops share the machine's cores, so a live node stalls N times as long as in a
-    one-robot run: a fleet of 2 on a busy 2-core machine held a controller for 0.83 s of wall
+    N robots' loops share the machine's cores, so a live node stalls longer than in a one-robot
+    run: a fleet of 2 on a busy 2-core machine held a controller for 0.83 s of wall
     time, past the 500 ms of :func:`relax_watchdog_for_lockstep`, and the trip braked robot 1 at
     the start of its initialization move, so it no longer repeated the one-robot run. A stall
     past lockstep_timeout_s is a missed period, counted, whatever these two do. The one-robot run
