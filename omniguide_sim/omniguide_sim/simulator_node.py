@@ -11,8 +11,9 @@ for evaluation only) and /clock. Two modes:
   bag recorder paces the loop: period k+1 is not published while the recorder's
   /recorder/progress (the last /clock it has written) is more than that far behind, so a recorder
   starved of CPU slows the run down instead of losing messages (the time held is counted).
-* realtime: a wall timer steps the physics at ``real_time_factor`` with the latest voltages; a
-  period stepped on a voltage older than itself is counted (late_voltage_periods). If no voltage
+* realtime: a wall timer steps the physics at ``real_time_factor`` with the latest voltage (the
+  subscription keeps the newest only); a period stepped on a voltage older than itself is counted
+  (late_voltage_periods). If no voltage
   comes for ``command_timeout_s`` (the bridge, the SoPC, is dead) the motor drivers drop to 0 V and
   the fail-safe brakes hold, as a real amplifier's enable watchdog does, until voltages return.
 """
@@ -46,7 +47,7 @@ from omniguide_ros.convert import (
     time_to_sec,
 )
 from omniguide_ros.params import declare_and_read
-from omniguide_ros.qos import LATCHED, RELIABLE
+from omniguide_ros.qos import LATCHED, NEWEST_ONLY, RELIABLE
 from omniguide_ros.runtime import FINAL_ACK_TIMEOUT_S, main_for, wall_timer
 
 from .description import robot_description
@@ -98,7 +99,11 @@ class SimulatorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self.pub_description = self.create_publisher(String, "robot_description", LATCHED)
         self.pub_description.publish(String(data=self.robot_description))
-        self.create_subscription(JointState, "sim/motor_voltage", self.on_voltage, RELIABLE)
+        # Lockstep answers every period; realtime's motor drivers follow the newest voltage, and a
+        # queue of older ones (seen: seconds of them on a loaded machine, drained one per tick)
+        # would drive the wheels on stale commands and hide a dead bridge from command_timeout_s.
+        self.create_subscription(JointState, "sim/motor_voltage", self.on_voltage,
+                                 RELIABLE if p["mode"] == "lockstep" else NEWEST_ONLY)
         self.create_subscription(Bool, "sim/wheel_brake", self.on_brake, LATCHED)
         self.paced_by_recorder = p["mode"] == "lockstep" and p["recorder_max_lag_s"] > 0.0
         if self.paced_by_recorder:
@@ -256,7 +261,7 @@ class SimulatorNode(Node):
         self.counters["command_timeouts"] += 1
         self.voltage = np.zeros(4)
         self.get_logger().error(f"no /sim/motor_voltage for {silent_s:.2f} s (command_timeout_s "
-                                f"{self.p['command_timeout_s']:g}): motor drivers at 0 V, brakes applied")
+                                f"{self.p['command_timeout_s']:g}) at t={self.sim_time:.3f} s: motor drivers at 0 V, brakes applied")
         self.apply_brake()
 
     def lockstep_watch(self) -> None:

@@ -9,3 +9,6 @@ LOOP_QOS_DEPTH = 1000
 RELIABLE = QoSProfile(depth=LOOP_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
 # State that changes rarely and that a late joiner must still get (an initial pose, the brake line).
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# A command stream whose reader acts on the newest sample only (a motor driver in realtime): a
+# backlog of older ones on a loaded machine would be applied seconds late.
+NEWEST_ONLY = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)

@@ -7,7 +7,7 @@
 | localizer (loose mode) | the EKF predicts only and says so; it is back to "ok" soon after a restarted localizer sends fixes again, its error bounded | test_b_… |
 | EKF | the controller stops driving on the stale pose: feedback timeout, 0 V, the watchdog's brakes, < 1 cm/s | test_b_… |
 | ZigBee emulator (fused, tight) | the EKF predicts only and says so, its covariance grows every period; the orchestrator's restart policy starts the emulator again and the EKF is back to "ok", its covariance shrinking | test_c_… |
-| bridge (realtime) | the simulator's motor drivers time out (command_timeout_s): 0 V and the brakes, counted; < 1 cm/s within 2 s; the controller flags its feedback timeout | test_d_… |
+| bridge (realtime) | the simulator's motor drivers time out (command_timeout_s, wall, from the death): 0 V and the brakes, counted; < 1 cm/s within 1.5 s of sim after the timeout; the controller flags its feedback timeout | test_d_… |
 
 Measured numbers are printed (pytest -s) with the prefix "[deaths]".
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -31,6 +32,13 @@ pytestmark = [pytest.mark.ros]
 NODE_START_TIMEOUT_S = 90.0
 STOPPED_M_S = 0.01
 D_KILL_AT_M_S = 0.17                # d kills the bridge once the robot is this fast (the line: 0.2 m/s)
+# d at half speed, as test_controller_overrun: at 1.0 beside a test suite and two busy loops the
+# bridge's last command answered 2.93 s of sim where the simulator was past 4 s, and the
+# simulator's wall-clock command timeout never fired in the 3.9 s of sim the test watched after.
+D_REAL_TIME_FACTOR = 0.5
+D_TIMEOUT_SCHEDULING_S = 0.5        # d: the simulator's timer on a loaded machine, beyond command_timeout_s
+D_BRAKE_STOP_MAX_S = 1.5            # d: from the command timeout to < 1 cm/s: 0.68-0.74 s measured
+SIM_TIMEOUT_LOG = re.compile(r"\[ERROR\] \[(\d+\.\d+)\] \[simulator\]: no /sim/motor_voltage for .*? at t=(\d+\.\d+) s")
 # Bounds near what was measured on bdd678d/2026-12-20 (RESULTS.md's run, then this branch's). The
 # fused errors are lockstep runs, but where in the ZigBee noise a kill and a restart fall depends
 # on wall-clock node start-ups, so they move by a few cm from run to run.
@@ -350,7 +358,7 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
     params_file, params = gh.scenario_params_file(
         "experiment_line", tmp_path, ["initial_pose=[0.0, 0.0, 0.7853982]", "transient_s=1",
                                       "controller.feedback=odom"],
-        mode="realtime", edits={"simulator": {"duration_s": 0.0}})
+        mode="realtime", edits={"simulator": {"duration_s": 0.0, "real_time_factor": D_REAL_TIME_FACTOR}})
     command_timeout_s = params["simulator"]["command_timeout_s"]
     names = ["simulator", "bridge", "controller"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
@@ -366,6 +374,7 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
             gh.wait_for(lambda: gh.sim_time(probe) >= 4.0 and _truth_speed(probe) > D_KILL_AT_M_S, 60.0,
                         f"sim time 4 s and {D_KILL_AT_M_S} m/s")
             killed_wall = _kill(nodes, "bridge")
+            killed_system = time.time()       # the clock of the nodes' log lines
             killed_sim = gh.sim_time(probe)   # the probe's clock: it may lag; the last command says (below)
             gh.wait_for(lambda: (s := _diag_status(probe, "omniguide_control:", killed_wall)) is not None
                         and s.message.startswith("feedback timeout"), 60.0, "the controller's feedback timeout")
@@ -378,19 +387,32 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
             sim_log, controller_log = nodes.log("simulator"), nodes.log("controller")
     sim_values = {kv.key: kv.value for kv in sim_status.values}
     # The bridge died after its last command: that command's stamp is the period of the kill, on the
-    # simulator's clock, however far the probe's /clock lagged on a loaded machine (at most: the stop
-    # is not flattered). The bridge stamps each command with the wheel state it answers.
+    # simulator's clock (the probe's /clock may lag). The bridge stamps each command with the wheel
+    # state it answers.
     killed_sim = max(gh.stamp_s(m) for _, m in probe.received("/sim/motor_voltage"))
     speeds = {gh.stamp_s(m): _speed(m) for _, m in probe.received("/sim/ground_truth")}
     v_at_kill = speeds[min(speeds, key=lambda t: abs(t - killed_sim))]
-    stopped = [t for t in sorted(speeds) if t > killed_sim and speeds[t] < STOPPED_M_S]
-    stopped_after = stopped[0] - killed_sim if stopped else math.inf
-    report(f"d bridge killed at sim {killed_sim:.2f} s at {v_at_kill:.3f} m/s: below 1 cm/s {stopped_after:.2f} s "
-           f"(sim) later (command_timeout_s {command_timeout_s:g}); simulator: {sim_status.message}, "
+    # Each in the clock that defines it: the timeout is wall time from the death (the log line's
+    # system clock), the brakes' stop is physics, sim time from the timeout. A loaded machine's
+    # bridge answers periods behind the simulator, so from the last command's stamp to the stop
+    # is that lag as well (seen: 2.14 s, with 0.95 s on a quieter machine).
+    timeouts = SIM_TIMEOUT_LOG.findall(sim_log)
+    assert len(timeouts) == 1, sim_log[-2000:]
+    timeout_after_s = float(timeouts[0][0]) - killed_system
+    timeout_sim = float(timeouts[0][1])
+    stopped = [t for t in sorted(speeds) if t > timeout_sim and speeds[t] < STOPPED_M_S]
+    brake_stop_s = stopped[0] - timeout_sim if stopped else math.inf
+    report(f"d bridge killed at sim {killed_sim:.2f} s at {v_at_kill:.3f} m/s; the simulator's command timeout "
+           f"{timeout_after_s:.3f} s (wall) after the kill, at sim {timeout_sim:.2f} s; below 1 cm/s {brake_stop_s:.2f} s "
+           f"(sim) after it (command_timeout_s {command_timeout_s:g}, real-time factor {D_REAL_TIME_FACTOR:g}); "
+           f"simulator: {sim_status.message}, "
            f"command_timeouts {sim_values['command_timeouts']}, brake_applied {sim_values['brake_applied']}")
     assert v_at_kill > 0.15
-    assert stopped_after <= 2.0
-    assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= killed_sim + 2.0)
+    # silent since the last voltage, which came before the kill: 0.43-0.51 s measured
+    assert 0.0 < timeout_after_s <= command_timeout_s + D_TIMEOUT_SCHEDULING_S
+    assert timeout_sim >= killed_sim
+    assert brake_stop_s <= D_BRAKE_STOP_MAX_S
+    assert all(v < STOPPED_M_S for t, v in speeds.items() if t >= timeout_sim + D_BRAKE_STOP_MAX_S)
     assert sim_values["command_timeouts"] == "1" and sim_values["brake_applied"] == "True"
-    assert "command timeout" in sim_status.message and "no /sim/motor_voltage" in sim_log
+    assert "command timeout" in sim_status.message
     assert "silent for more than" in controller_log and controller_values["feedback_timeouts"] == "1"
