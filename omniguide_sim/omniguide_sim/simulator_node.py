@@ -99,9 +99,9 @@ class SimulatorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self.pub_description = self.create_publisher(String, "robot_description", LATCHED)
         self.pub_description.publish(String(data=self.robot_description))
-        # Lockstep answers every period; realtime's motor drivers follow the newest voltage, and a
-        # queue of older ones (seen: seconds of them on a loaded machine, drained one per tick)
-        # would drive the wheels on stale commands and hide a dead bridge from command_timeout_s.
+        # Lockstep answers every period; realtime's motor drivers follow the newest voltage. With a
+        # queue of older ones, a loaded machine's simulator was still taking them 3.9 s of sim after
+        # the bridge had died: stale commands, and command_timeout_s never fired.
         self.create_subscription(JointState, "sim/motor_voltage", self.on_voltage,
                                  RELIABLE if p["mode"] == "lockstep" else NEWEST_ONLY)
         self.create_subscription(Bool, "sim/wheel_brake", self.on_brake, LATCHED)
