@@ -63,6 +63,12 @@ def _speed(msg) -> float:
     return math.hypot(velocity[0], velocity[1])
 
 
+def _stopped_after(speeds: dict[float, float], t0: float) -> float:
+    """Sim seconds from t0 to the first speed below STOPPED_M_S after it (inf if none)."""
+    stopped = [t for t in sorted(speeds) if t > t0 and speeds[t] < STOPPED_M_S]
+    return stopped[0] - t0 if stopped else math.inf
+
+
 def _truth_speed(probe) -> float:
     """The robot's speed in the latest ground truth the probe got (0 before any)."""
     received = probe.received("/sim/ground_truth")
@@ -237,8 +243,7 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
 
     speeds = {gh.stamp_s(m): _speed(m) for _, m in probe.received("/sim/ground_truth")}
     v_at_kill = speeds[min(speeds, key=lambda t: abs(t - ekf_killed_sim))]
-    stopped = [t for t in sorted(speeds) if t > ekf_killed_sim and speeds[t] < STOPPED_M_S]
-    stopped_after = stopped[0] - ekf_killed_sim if stopped else math.inf
+    stopped_after = _stopped_after(speeds, ekf_killed_sim)
     report(f"b localizer killed at sim {killed_sim:.2f} s; EKF predict-only at {predict_only_sim:.2f} s "
            f"(zigbee_timeout_s {zigbee_timeout_s:g}); localizer restarted at {restarted_sim:.2f} s, EKF ok at "
            f"{back_sim:.2f} s; fused error max {fused_error(1.0, killed_sim) * 100:.1f} cm before, "
@@ -400,8 +405,7 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
     assert len(timeouts) == 1, sim_log[-2000:]
     timeout_after_s = float(timeouts[0][0]) - killed_system
     timeout_sim = float(timeouts[0][1])
-    stopped = [t for t in sorted(speeds) if t > timeout_sim and speeds[t] < STOPPED_M_S]
-    brake_stop_s = stopped[0] - timeout_sim if stopped else math.inf
+    brake_stop_s = _stopped_after(speeds, timeout_sim)
     report(f"d bridge killed at sim {killed_sim:.2f} s at {v_at_kill:.3f} m/s; the simulator's command timeout "
            f"{timeout_after_s:.3f} s (wall) after the kill, at sim {timeout_sim:.2f} s; below 1 cm/s {brake_stop_s:.2f} s "
            f"(sim) after it (command_timeout_s {command_timeout_s:g}, real-time factor {D_REAL_TIME_FACTOR:g}); "
