@@ -50,15 +50,17 @@ class GraphTimeout(AssertionError):
 # Waiting
 # ------------------------------------------------------------------------------------------
 
-def wait_for(predicate: Callable[[], Any], timeout_s: float, what: str, period_s: float = 0.02) -> Any:
-    """Poll ``predicate`` until it returns something truthy (returned); AssertionError after the timeout."""
+def wait_for(predicate: Callable[[], Any], timeout_s: float, what: str | Callable[[], str],
+             period_s: float = 0.02) -> Any:
+    """Poll ``predicate`` until it returns something truthy (returned); AssertionError after the
+    timeout, naming ``what`` (a callable is called then, to say what the graph showed at that moment)."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what() if callable(what) else what}")
         time.sleep(period_s)
 
 

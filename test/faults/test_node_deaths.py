@@ -45,6 +45,10 @@ SIM_TIMEOUT_LOG = re.compile(r"\[ERROR\] \[(\d+\.\d+)\] \[simulator\]: no /sim/m
 A_ODOM_GAP_MAX_M = 0.005            # a, odometry vs truth after the restart: 2.18, 2.23 mm; was 1 cm
 B_PREDICTING_ERROR_MAX_M = 0.10     # b, localizer dead: 2.9, 2.8 cm while predicting; was 0.5 m
 B_FUSED_AGAIN_ERROR_MAX_M = 0.10    # b, fusing again: 2.9, 2.8 cm in the second before the EKF dies; was 0.5 m
+# b, loose mode: a fix (1 s of readings, stamped at their mean) is fused fix_delay_s (1 s) after its
+# stamp and the next comes 1 s later, so a healthy loose EKF's ZigBee age runs 1.0-2.2 s (measured):
+# the default 2 s timeout (for tight mode's 0.2 s readings) flickers to predict-only on a live localizer.
+B_LOOSE_ZIGBEE_TIMEOUT_S = 3.0
 C_UNTIL_OK_ERROR_MAX_M = 0.06       # c, emulator dead until ok: 2.2 cm (odometry alone is good here); was 0.3 m
 C_FUSED_AGAIN_ERROR_MAX_M = 0.20    # c, 0-10 s after ok: 9.0 cm 5-10 s after, the tight EKF's noise level; was 0.3 m
 # c: from the restart to "ok" in sim time, but the time is the emulator's start-up (a Python process
@@ -184,13 +188,45 @@ def fused_line_params(tmp_path, ekf: dict | None = None):
 
 
 def record_fused_topics(probe) -> None:
-    """What tests b and c read: the commands, the fused estimate against the truth, the diagnostics."""
+    """What tests b and c read: the commands, the fused estimate against the truth, the localizer's
+    fixes, the diagnostics."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
     for topic, msg_type in (("/wheel_cmd", JointState), ("/odometry/filtered", Odometry),
-                            ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray)):
+                            ("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray),
+                            ("/zigbee/pose", PoseWithCovarianceStamped)):
         probe.record(topic, msg_type)
+
+
+EKF_STATUS = "omniguide_localization: ekf"
+LOCALIZER_STATUS = "omniguide_localization: localizer"
+
+
+def _status_text(probe, prefix: str) -> str:
+    """A DiagnosticStatus as a line for a failure message: level, message, key values."""
+    status = _diag_status(probe, prefix)
+    if status is None:
+        return f"no {prefix} status received"
+    return f"level {status.level} {status.message!r} " + ", ".join(f"{kv.key}={kv.value}" for kv in status.values)
+
+
+def _wait_for_restarted_localizer(probe, nodes, restarted_wall: float) -> None:
+    """The restarted localizer up (its second 'localizer ready'), then its first fix at the probe.
+
+    Its start-up is a Python process importing rclpy: wall time, which a loaded machine stretches
+    (hence the node start-up timeout), so it is waited for on its own; each step's failure says what
+    the localizer had logged and said."""
+    def localizer_log_tail() -> str:
+        return "localizer log:\n" + "\n".join(nodes.log("localizer").splitlines()[-15:])
+
+    gh.wait_for(lambda: not nodes.alive("localizer") or nodes.log("localizer").count("localizer ready") >= 2,
+                NODE_START_TIMEOUT_S, lambda: f"the restarted localizer's start-up; {localizer_log_tail()}")
+    assert nodes.alive("localizer"), f"the restarted localizer exited; {localizer_log_tail()}"
+    gh.wait_for(lambda: any(wall > restarted_wall for wall, _ in probe.received("/zigbee/pose")), 60.0,
+                lambda: f"a fix from the restarted localizer; its latest status: "
+                        f"{_status_text(probe, LOCALIZER_STATUS)}; {localizer_log_tail()}")
 
 
 # ------------------------------------------------------------------------------------------
@@ -199,7 +235,7 @@ def record_fused_topics(probe) -> None:
 
 def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_stops_the_robot(
         private_domain_env, tmp_path):
-    params_file, params = fused_line_params(tmp_path, {"mode": "loose"})
+    params_file, params = fused_line_params(tmp_path, {"mode": "loose", "zigbee_timeout_s": B_LOOSE_ZIGBEE_TIMEOUT_S})
     zigbee_timeout_s = params["ekf"]["zigbee_timeout_s"]
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "localizer", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
@@ -220,8 +256,11 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
             predict_only_sim = gh.sim_time(probe)
             assert nodes.alive("ekf") and nodes.alive("controller")
             nodes.graph.start_node(nodes.graph.nodes["localizer"])
+            restarted_wall = time.monotonic()   # the probe's receive clock
             restarted_sim = gh.sim_time(probe) if probe.received("/sim/ground_truth") else math.nan
-            gh.wait_for(lambda: gh.sim_time(probe) > restarted_sim + 1.0 and ekf_says("ok"), 90.0, "the EKF fuses again")
+            _wait_for_restarted_localizer(probe, nodes, restarted_wall)
+            gh.wait_for(lambda: gh.sim_time(probe) > restarted_sim + 1.0 and ekf_says("ok"), 60.0,
+                        lambda: f"the EKF fusing again; its latest status: {_status_text(probe, EKF_STATUS)}")
             back_sim = gh.sim_time(probe)
             # Now the EKF dies: the controller must not drive on its last pose.
             ekf_killed_wall = _kill(nodes, "ekf")
