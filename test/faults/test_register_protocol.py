@@ -1,7 +1,9 @@
 """Fuzzing the SoPC register protocol (the bridge's lwIP-style TCP socket of Section 4.2).
 
-Two layers: the frame handler (omniguide_core.sopc.protocol.handle_request) takes 100 000 hypothesis
-inputs and must answer every one with a well-formed 9-byte response carrying a documented code;
+Two layers: the frame handler (omniguide_core.sopc.protocol.handle_request) takes 5 000 hypothesis
+inputs and 100 000 seeded ones of the same two shapes (hypothesis costs ~2.7 ms an example here, the
+handler ~0.06 ms: 100 000 hypothesis examples were 4-6 minutes of the suite), and must answer every
+one with a well-formed 9-byte response carrying a documented code;
 the socket server (omniguide_fpga_bridge.register_server) takes malformed frames, split
 frames, half-open connections and more clients than it admits, and must neither crash nor hang:
 over loopback, and across a link between emulated hosts (the server in one network namespace
@@ -13,6 +15,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import dataclasses
+import random
 import socket
 import struct
 import threading
@@ -40,25 +43,43 @@ from omniguide_fpga_bridge.register_server import RegisterServer
 
 DOCUMENTED_CODES = {int(c) for c in ErrorCode}
 OFFSETS = [r.offset for r in RegisterMap().registers]
+NEAR_VALID_OPS = (OP_READ, OP_WRITE, 0, 3, 0x81, 0xFF)
+NEAR_VALID_MAGICS = (MAGIC, b"OX", b"\x00\x00", b"GO")
 
 
 def near_valid_frames():
     """Frames that are right in most fields and wrong in one: where parsers break."""
-    op = st.sampled_from([OP_READ, OP_WRITE, 0, 3, 0x81, 0xFF])
+    op = st.sampled_from(NEAR_VALID_OPS)
     offset = st.one_of(st.sampled_from(OFFSETS), st.integers(0, 0x100), st.integers(0, 2**32 - 1))
     value = st.integers(0, 2**32 - 1)
-    magic = st.sampled_from([MAGIC, b"OX", b"\x00\x00", b"GO"])
+    magic = st.sampled_from(NEAR_VALID_MAGICS)
     tail = st.binary(max_size=3)
     return st.builds(lambda m, o, s, off, v, t, cut: (m + struct.pack("<BBII", o, s, off, v) + t)[:cut],
                      magic, op, st.integers(0, 255), offset, value, tail, st.integers(0, 16))
 
 
-FUZZ_FRAMES = 100_000
+HYPOTHESIS_FRAMES = 5_000
+SEEDED_FRAMES = 100_000
+SEEDED_FRAMES_SEED = 20261224
 
 
-@settings(max_examples=FUZZ_FRAMES, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-@given(frame=st.one_of(st.binary(max_size=24), near_valid_frames()))
-def answer_every_frame(frame, answered: collections.Counter):
+def seeded_frames(count: int, seed: int):
+    """``count`` frames drawn as the hypothesis strategy draws them, half raw bytes (0-24) and
+    half near-valid, from a seeded generator: the bulk of the fuzzing without hypothesis's cost."""
+    rng = random.Random(seed)
+    for i in range(count):
+        if i % 2 == 0:
+            yield rng.randbytes(rng.randint(0, 24))
+            continue
+        offset = rng.choice((rng.choice(OFFSETS), rng.randint(0, 0x100), rng.randint(0, 2**32 - 1)))
+        frame = (rng.choice(NEAR_VALID_MAGICS) + struct.pack("<BBII", rng.choice(NEAR_VALID_OPS), rng.randint(0, 255),
+                                                             offset, rng.randint(0, 2**32 - 1))
+                 + rng.randbytes(rng.randint(0, 3)))
+        yield frame[:rng.randint(0, 16)]
+
+
+def check_answer(frame: bytes, answered: collections.Counter) -> None:
+    """The handler's answer to one frame: well-formed, a documented code, OK only for a well-formed frame."""
     registers = RegisterMap()
     response = handle_request(registers, frame)
     assert len(response) == RESPONSE_LENGTH and response[:2] == MAGIC
@@ -70,12 +91,24 @@ def answer_every_frame(frame, answered: collections.Counter):
     answered[ErrorCode(status).name] += 1
 
 
+@settings(max_examples=HYPOTHESIS_FRAMES, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+@given(frame=st.one_of(st.binary(max_size=24), near_valid_frames()))
+def answer_every_frame(frame, answered: collections.Counter):
+    check_answer(frame, answered)
+
+
 def test_every_frame_gets_a_documented_answer():
-    answered = collections.Counter()
-    answer_every_frame(answered=answered)
-    print(f"[protocol] {sum(answered.values())} fuzzed frames, each answered with a documented code: "
-          f"{dict(answered.most_common())}")
-    assert sum(answered.values()) >= FUZZ_FRAMES and answered["OK"] > 0 and len(answered) > 2
+    by_hypothesis, seeded = collections.Counter(), collections.Counter()
+    answer_every_frame(answered=by_hypothesis)
+    for frame in seeded_frames(SEEDED_FRAMES, SEEDED_FRAMES_SEED):
+        check_answer(frame, seeded)
+    print(f"[protocol] {sum(by_hypothesis.values())} hypothesis and {sum(seeded.values())} seeded fuzzed frames, "
+          f"each answered with a documented code: {dict(by_hypothesis.most_common())}, {dict(seeded.most_common())}")
+    assert sum(by_hypothesis.values()) >= HYPOTHESIS_FRAMES and sum(seeded.values()) == SEEDED_FRAMES
+    # the seeded near-valid half reaches past the header checks: OK (46 measured, seeded) and the
+    # register-level codes (READ_ONLY 58, OUT_OF_MAP 43, UNALIGNED 180, VALUE_TOO_WIDE 36)
+    assert seeded["OK"] >= 30 and all(seeded[code] >= 20 for code in ("READ_ONLY", "OUT_OF_MAP", "UNALIGNED",
+                                                                      "VALUE_TOO_WIDE"))
 
 
 @dataclasses.dataclass
