@@ -1,5 +1,5 @@
 """The nodes' executor is selectable (issue 15): OMNIGUIDE_EXECUTOR / ``--executor`` picks rclpy's
-SingleThreadedExecutor (``single``, the default) or rclpy.experimental.EventsExecutor (``events``).
+SingleThreadedExecutor (``single``) or rclpy.experimental.EventsExecutor (``events``, the default).
 Whichever runs, a node exits 0 on SIGINT and a lockstep run gives the same metrics, bit for bit.
 """
 from __future__ import annotations
@@ -21,9 +21,10 @@ RUN = ("controller.feedback=odom", "duration_s=6", "transient_s=2")   # 600 lock
 
 
 def test_the_executor_is_chosen_by_name_and_a_bad_name_is_refused():
-    assert executor_choice({}) == DEFAULT_EXECUTOR == "single"
+    assert executor_choice({}) == DEFAULT_EXECUTOR == "events"
     assert executor_choice({EXECUTOR_ENV: "events"}) == "events"
-    assert executor_choice({EXECUTOR_ENV: " "}) == "single"
+    assert executor_choice({EXECUTOR_ENV: " "}) == "events"
+    assert executor_choice({EXECUTOR_ENV: "single"}) == "single"
     with pytest.raises(ConfigError, match="OMNIGUIDE_EXECUTOR='threads'"):
         executor_choice({EXECUTOR_ENV: "threads"})
 

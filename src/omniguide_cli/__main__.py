@@ -110,7 +110,7 @@ def _add_restart_policy(parser: argparse.ArgumentParser) -> None:
 def _add_executor(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", choices=("single", "events"), default=None,
                         help="the nodes' rclpy executor: single (SingleThreadedExecutor) or events "
-                             "(rclpy.experimental.EventsExecutor); default: $OMNIGUIDE_EXECUTOR, else single")
+                             "(rclpy.experimental.EventsExecutor); default: $OMNIGUIDE_EXECUTOR, else events")
 
 
 def build_parser() -> argparse.ArgumentParser:

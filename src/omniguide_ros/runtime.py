@@ -8,10 +8,11 @@ participant goes is then lost for some readers at random (seen: a bag missing th
 last period, which the bridge had received). A configuration error (a missing, mistyped or
 out-of-range parameter) stops the node at start with one line naming the parameter and exit code 2.
 
-The executor is chosen by OMNIGUIDE_EXECUTOR (the orchestrator's ``--executor``): ``single``,
-rclpy's SingleThreadedExecutor, which rebuilds a wait set in Python on every turn, or ``events``,
-rclpy.experimental.EventsExecutor, whose C++ event queue runs the callbacks without one (issue 15
-measures both in one run: benchmarks/loop.py, benchmarks/cost.py).
+The executor is chosen by OMNIGUIDE_EXECUTOR (the orchestrator's ``--executor``): ``events``
+(the default), rclpy.experimental.EventsExecutor, whose C++ event queue runs the callbacks without
+a wait set, or ``single``, rclpy's SingleThreadedExecutor, which rebuilds a wait set in Python on
+every turn (issue 15 measures both in one run: benchmarks/loop.py, benchmarks/cost.py,
+benchmarks/executors.py).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from rclpy.signals import SignalHandlerOptions
 EXIT_CONFIG_ERROR = 2
 EXECUTOR_ENV = "OMNIGUIDE_EXECUTOR"
 EXECUTORS = ("single", "events")
-DEFAULT_EXECUTOR = "single"
+DEFAULT_EXECUTOR = "events"
 RCLError = _rclpy.RCLError
 # How late a signal ends the spin: Python runs its handler only when the wait returns.
 SIGNAL_POLL_S = 0.1
