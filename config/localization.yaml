@@ -85,7 +85,7 @@ ekf:
     output_smoothing_s: 1.0      # corrections reach /odometry/filtered over this (0 = at once)
     mode: tight                  # tight (each reading through h(x)) | loose (/zigbee/pose fixes); measured below
     gate_sigma: 3.0
-    zigbee_timeout_s: 2.0
+    zigbee_timeout_s: 2.0        # tight: readings every 0.2 s; loose wants >= localizer window_max_span_s + fix_delay_s (3 s; the orchestrator warns)
     wheel_noise_floor: 0.01      # wheel-speed error std a + b |omega| [rad/s], over 1 s
     wheel_noise_slope: 0.03
     process_noise_floor: [0.001, 0.001, 0.001]

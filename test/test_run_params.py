@@ -63,3 +63,25 @@ def test_the_graph_gets_the_scenarios_realism_as_the_drawn_values(overrides, tmp
     ideal = params["simulator"]["wheel_radius_error"] == imperfection_parameters(None)["wheel_radius_error"]
     assert ideal is (not overrides)
     assert (params["zigbee_emulator"]["reader_bias_db"] == [0.0]) is (not overrides)
+
+
+@pytest.mark.parametrize("timeout_s, warned", [(2.0, True), (3.0, False)])
+def test_a_loose_ekf_with_a_timeout_below_a_fix_age_is_warned_of_at_start(timeout_s, warned, tmp_path,
+                                                                         monkeypatch, capsys):
+    """config/localization.yaml's 2 s timeout suits tight mode; a loose EKF's fixes are up to
+    window_max_span_s + fix_delay_s (3 s) old between healthy fixes (test_localization_core)."""
+    import shutil
+
+    import yaml
+    config = tmp_path / "config"
+    shutil.copytree(config_dir(), config)
+    document = yaml.safe_load((config / "localization.yaml").read_text())
+    document["ekf"]["ros__parameters"].update(mode="loose", zigbee_timeout_s=timeout_s)
+    (config / "localization.yaml").write_text(yaml.safe_dump(document))
+    monkeypatch.setenv("OMNIGUIDE_CONFIG_DIR", str(config))
+    scenario = load_scenario("experiment_line", ["controller.feedback=fused"])
+    params = run_params.build_run_params(scenario, tmp_path / "scenario.yaml", "lockstep")
+    assert params["ekf"]["mode"] == "loose" and params["ekf"]["zigbee_timeout_s"] == timeout_s
+    printed = capsys.readouterr().err
+    assert ("WARNING: ekf.zigbee_timeout_s 2 s is below" in printed and "at least 3 s" in printed) is warned, printed
+    assert ("WARNING" in printed) is warned

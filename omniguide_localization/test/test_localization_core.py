@@ -25,7 +25,11 @@ from omniguide_core.localization.lagged_filter import CorrectionSmoother, Lagged
 from omniguide_core.localization.radio import ReaderCalibration, RssiEmulator
 from omniguide_core.localization.reader_table import calibrations_for, reader_rows, site_parameters_for
 from omniguide_core.localization.reading_schedule import Outage, ReadingSchedule
-from omniguide_core.localization.run_params import localization_run_params
+from omniguide_core.localization.run_params import (
+    localization_run_params,
+    loose_fix_age_bound_s,
+    zigbee_timeout_warning,
+)
 from omniguide_core.localization.validation import LocalizationError
 from omniguide_core.platform.kinematics import wheel_speeds_from_body_twist, wrap_angle
 from omniguide_core.platform.params import RobotParams
@@ -110,6 +114,44 @@ def test_fix_window_of_exact_readings_is_exact_and_stamped_at_the_mean_time():
     assert np.allclose(fixes[2].fix.xy, xy, atol=1e-6)
     assert fixes[2].t == pytest.approx(0.2)
     assert fixes[2].counts == (3, 3, 3)
+
+
+def fix_stamp_gaps(window_size: int, max_span_s: float, dropout: float, seed: int, seconds: float = 120.0) -> np.ndarray:
+    """The gaps between consecutive fix stamps of 3 staggered 5 Hz readers, each reading lost with
+    probability ``dropout``, fed at a 100 Hz loop's stamps as the localizer is."""
+    rng = np.random.default_rng(seed)
+    window = FixWindow(READERS, true_calibrations(), TAG, window_size=window_size, max_span_s=max_span_s,
+                       sigma_db=np.full(3, 4.0))
+    schedule = ReadingSchedule([5.0] * 3, stagger=True)
+    stamps = []
+    for k in range(int(seconds * 100)):
+        t = k / 100.0
+        heard = [i for i in schedule.due(t) if rng.random() >= dropout]
+        fix = window.add(t, [(i, exact_rssi((3.2, 5.1), i)) for i in heard]) if heard else None
+        if fix is not None:
+            stamps.append(fix.t)
+    return np.diff(stamps)
+
+
+def test_loose_fixes_are_a_window_apart_and_within_its_span_at_the_emulators_dropout():
+    # No reading lost: one window (5 readings at 5 Hz) between stamps, 1.0 s, so ages up to 2.0 s
+    # at fix_delay_s 1 s. The emulator's 5 % dropout: gaps up to 1.37 s (seeds 0-2), inside the
+    # 2 s span the EKF's timeout is checked against; 30 %: up to 2.20 s, inside twice the span.
+    assert fix_stamp_gaps(5, 2.0, 0.0, seed=0) == pytest.approx(np.ones(119), abs=1e-9)
+    at_5 = max(fix_stamp_gaps(5, 2.0, 0.05, seed).max() for seed in range(3))
+    at_30 = max(fix_stamp_gaps(5, 2.0, 0.3, seed).max() for seed in range(3))
+    assert 1.25 < at_5 <= 1.5 and at_5 + 1.0 <= loose_fix_age_bound_s(2.0, 1.0), at_5
+    assert 2.0 < at_30 <= 2.5, at_30
+
+
+def test_a_loose_ekf_whose_zigbee_timeout_is_below_a_fix_age_is_warned_of():
+    localizer = {"enabled": True, "window_max_span_s": 2.0}
+    loose = {"enabled": True, "mode": "loose", "fix_delay_s": 1.0, "zigbee_timeout_s": 2.0}
+    warning = zigbee_timeout_warning(loose, localizer)
+    assert warning is not None and "= 3 s" in warning and "at least 3 s" in warning
+    assert zigbee_timeout_warning({**loose, "zigbee_timeout_s": 3.0}, localizer) is None
+    assert zigbee_timeout_warning({**loose, "mode": "tight"}, localizer) is None      # readings every 0.2 s
+    assert zigbee_timeout_warning({"enabled": False}, {"enabled": False}) is None
 
 
 def test_fix_window_refuses_too_few_readers_and_collinear_geometry():

@@ -6,6 +6,7 @@ on it."""
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +75,7 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "scenario_file": str(scenario_file),
         },
     }
-    from omniguide_core.localization.run_params import localization_run_params
+    from omniguide_core.localization.run_params import localization_run_params, zigbee_timeout_warning
     localization, extra_s = localization_run_params(
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
@@ -98,6 +99,9 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
     for name, params in node_params.items():
         params["use_sim_time"] = name != "simulator"   # the simulator is the clock
     check_run_params(node_params)
+    warning = zigbee_timeout_warning(node_params["ekf"], node_params["localizer"])
+    if warning:
+        print(f"[omniguide] WARNING: {warning}", file=sys.stderr, flush=True)
     return node_params
 
 

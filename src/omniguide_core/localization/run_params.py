@@ -37,6 +37,33 @@ def localization_enabled(setting: object, feedback: str) -> bool:
     raise LocalizationError(f"omniguide_localization.enabled must be auto, true or false, got {setting!r}")
 
 
+def loose_fix_age_bound_s(window_max_span_s: float, fix_delay_s: float) -> float:
+    """How old a loose-mode EKF's last ZigBee update gets between healthy fixes, to the window span [s].
+
+    A fix is stamped at its window's readings' mean time (:class:`FixWindow`) and fused
+    ``fix_delay_s`` after that stamp; a window closes once every reader has ``window_size``
+    readings, at the latest ``window_max_span_s`` after it opened. Consecutive stamps are one window
+    (window_size / rate, 1 s at the defaults) apart when no reading is lost, longer when some are:
+    at the emulator's 5 % dropout up to 1.37 s, within the span (test_localization_core). Just
+    before the next fix is fused the last is that gap + fix_delay_s old. Heavier loss goes beyond
+    (30 %: gaps to 2.2 s; with mean-time stamps only twice the span bounds a gap)."""
+    return float(window_max_span_s) + float(fix_delay_s)
+
+
+def zigbee_timeout_warning(ekf: dict, localizer: dict) -> str | None:
+    """Why a loose-mode EKF's zigbee_timeout_s would say predict-only between healthy fixes, or None."""
+    if not ekf.get("enabled") or ekf.get("mode") != "loose" or "window_max_span_s" not in localizer:
+        return None
+    bound = loose_fix_age_bound_s(localizer["window_max_span_s"], ekf["fix_delay_s"])
+    timeout = float(ekf["zigbee_timeout_s"])
+    if timeout >= bound:
+        return None
+    return (f"ekf.zigbee_timeout_s {timeout:g} s is below a loose-mode fix's age between healthy fixes, up to "
+            f"localizer.window_max_span_s {localizer['window_max_span_s']:g} s + ekf.fix_delay_s "
+            f"{ekf['fix_delay_s']:g} s = {bound:g} s: the EKF will say 'predict-only (zigbee timeout)' while "
+            f"fixes arrive; set it to at least {bound:g} s")
+
+
 def localization_run_params(config_dir: str | Path, scenario, robot: dict, goal_speed_mps: float,
                             goal_accel_mps2: float) -> tuple[dict[str, dict], float]:
     """ros__parameters of zigbee_emulator, localizer and ekf for a run, and the extra sim time the
