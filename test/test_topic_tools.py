@@ -91,6 +91,14 @@ def test_rate_stats_of_known_intervals():
     assert topic.rate_stats([1.0]) is None
 
 
+def test_hz_takes_the_middlewares_reception_time_and_its_own_clock_without_one():
+    assert topic.reception_time_s({"received_timestamp": 1_798_155_566_754_560_871}) == pytest.approx(
+        1_798_155_566.754_560_871, abs=1e-6)
+    before = time.monotonic()
+    assert before <= topic.reception_time_s({"received_timestamp": 0}) <= time.monotonic()
+    assert before <= topic.reception_time_s({}) <= time.monotonic()
+
+
 # ----------------------------------------------------------------------------- live graph
 
 @pytest.mark.ros
@@ -160,17 +168,23 @@ def publish_rate_band(stamps_s: np.ndarray, window: int) -> tuple[float, float]:
     return float(window / spans.max()), float(window / spans.min())
 
 
+HZ_WINDOW = 1000                 # 5 s at JS_HZ
+
+
 @pytest.mark.ros
 def test_hz_measures_the_publish_rate(live_graph):
     """hz's rate is one the publisher really had. Under load the publisher's timer itself runs slow,
     so the reference is not JS_HZ but the publisher's own stamps, read by a `topic echo` beside hz
-    over the same seconds: hz's last 200-message rate must lie in the band of the publisher's
-    200-interval rates (5 % for the receive times' jitter, which hz sees and the stamps do not)."""
+    over the same seconds: hz's last HZ_WINDOW-message rate must lie in the band of the publisher's
+    HZ_WINDOW-interval rates, 5 % for the reception times' jitter, which hz sees and the stamps do
+    not. A stall of the reading process bunches the receptions at one end of the window: over a
+    200-message window hz read 220.46 Hz against a publisher at 200.0 (in a suite run: its 200
+    intervals spanned 0.907 s, not 1.0); over 1000 (5 s) the 5 % hold a stall of up to 250 ms."""
     echo = subprocess.Popen([sys.executable, "-m", "omniguide_cli.topic", "echo", "/joint_states",
-                             "--field", "header.stamp", "--csv", "--count", str(8 * JS_HZ)],
+                             "--field", "header.stamp", "--csv", "--count", str(11 * JS_HZ)],
                             env=live_graph, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        result = cli(live_graph, "hz", "/joint_states", "--window", "200", "--duration", "2.6")
+        result = cli(live_graph, "hz", "/joint_states", "--window", str(HZ_WINDOW), "--duration", "6.6")
         stamps_out, echo_err = echo.communicate(timeout=CLI_TIMEOUT_S)
     finally:
         echo.kill()
@@ -181,13 +195,13 @@ def test_hz_measures_the_publish_rate(live_graph):
     print(result.stdout)
     stamps = np.array([int(sec) + int(nsec) * 1e-9 for sec, nsec in
                        (line.split(",")[:2] for line in stamps_out.splitlines())])
-    low, high = publish_rate_band(stamps, 200)
-    print(f"publisher's own 200-interval rates over {stamps[-1] - stamps[0]:.1f} s: {low:.1f} - {high:.1f} Hz")
+    low, high = publish_rate_band(stamps, HZ_WINDOW)
+    print(f"publisher's own {HZ_WINDOW}-interval rates over {stamps[-1] - stamps[0]:.1f} s: {low:.1f} - {high:.1f} Hz")
     assert len(rates) >= 2
     assert 0.95 * low <= rates[-1] <= 1.05 * high
     last = result.stdout.strip().splitlines()[-1]
     assert last.startswith("\tmin: ") and "max: " in last and "std dev: " in last
-    assert last.endswith("window: 200")
+    assert last.endswith(f"window: {HZ_WINDOW}")
     interval_min, interval_max = (float(last.split(f"{k}: ")[1].split("s")[0]) for k in ("min", "max"))
     # min and max are printed to 3 decimals (ros2cli's format): the mean interval lies within half
     # a digit of that band, e.g. 1 / 199.986 Hz = 0.0050004 s against a "max: 0.005s"

@@ -2,7 +2,8 @@
 
 Types come from the graph; message classes from the type strings (graph_util.message_class).
 echo prints the YAML layout of `ros2 topic echo` ('---' after each message); hz prints the
-statistics of `ros2 topic hz` once a second. pub fills a message from YAML
+statistics of `ros2 topic hz` once a second, over the DDS reader's reception times (a busy CLI
+process's late callbacks do not bunch them). pub fills a message from YAML
 (message_fields.set_message_fields) and publishes it as `ros2 topic pub` does: at 1 Hz until
 Ctrl-C, or --once / --times N after waiting for a matching subscription.
 """
@@ -212,14 +213,22 @@ def _cmd_echo(args: argparse.Namespace, extra: list[str]) -> int:
     return 0
 
 
+def reception_time_s(info: dict) -> float:
+    """When the middleware received a message [s]: its MessageInfo's received_timestamp (the DDS
+    reader's, system clock), taken before the message waits for this process's executor; the
+    process's monotonic clock where the middleware gives none (0)."""
+    stamp_ns = int(info.get("received_timestamp") or 0)
+    return stamp_ns * 1e-9 if stamp_ns > 0 else time.monotonic()
+
+
 def _cmd_hz(args: argparse.Namespace, extra: list[str]) -> int:
     topic = normalize_topic(args.topic)
     times: deque[float] = deque(maxlen=args.window + 1)
     received = 0
 
-    def on_message(_: bytes) -> None:
+    def on_message(_: bytes, info: dict) -> None:
         nonlocal received
-        times.append(time.monotonic())
+        times.append(reception_time_s(info))
         received += 1
 
     with stop_on_signals() as stop, cli_node("omniguide_topic_hz") as node:
@@ -452,7 +461,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="seconds to wait for a publisher (default 10)")
     p.set_defaults(func=_cmd_echo)
 
-    p = verbs.add_parser("hz", help="receive rate of a topic")
+    p = verbs.add_parser("hz", help="receive rate of a topic (from the DDS reception times)")
     p.add_argument("topic")
     p.add_argument("-w", "--window", type=_positive_int, default=HZ_WINDOW)
     p.add_argument("--duration", type=positive_float, help="stop after this many seconds")
