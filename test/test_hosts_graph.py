@@ -21,6 +21,7 @@ Measured numbers are printed (pytest -s) with the prefix "[hosts]".
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -195,7 +196,9 @@ def test_e_a_dead_runs_namespaces_are_removed_and_no_one_elses(privileged, graph
 # ----------------------------------------------------------------------------------------- f
 LINK_PLACEMENT = ["robot:simulator,bridge,controller,recorder", "infra:zigbee_emulator,localizer,ekf"]
 # After the ZigBee initialization (48.5 s of sim) the tour runs; each outage starts at a sim time.
-LINK_FAULTS = ["robot@52:1", "robot@58:5", "robot@66:30"]
+# The third starts 12 s after the second: the second's recovery and the 2-10 s judged after it fit
+# before it (at @66, 8 s after, they did not on a fast machine: recovered_window).
+LINK_FAULTS = ["robot@52:1", "robot@58:5", "robot@70:30"]
 LINK_RUN = ("duration_s=80",)
 # A fault's down_sim_s and up_sim_s are the orchestrator's last /clock reading before it runs `ip link`;
 # the loop goes on meanwhile, so the carrier changes a few periods later (2 measured, at rtf 0.48).
@@ -208,6 +211,7 @@ STOP_WITHIN_S = 2.0              # sim s from the cable pulled to < 1 cm/s: 0.44
 # The estimate 2-10 s after the EKF is "ok" again, against the truth: 6.3, 8.9, 9.5 cm measured
 # (museum_tour, 8c5f765; 406 cm after the 30 s outage before the EKF bridged gaps by the encoders).
 RECOVERED_ERROR_MAX_M = 0.25
+RECOVERED_FROM_S = (2.0, 10.0)   # after "ok"; cut short by the next outage (recovered_window)
 # sim s from the link back to the EKF's "ok": 0.56, 0.58, 2.08 s measured. After the 30 s outage it
 # is DDS's rediscovery (wall seconds) at whatever rate lockstep runs meanwhile: room for a fast one.
 EKF_OK_WITHIN_S = 20.0
@@ -245,16 +249,19 @@ def test_f_a_pulled_cable_stops_the_robot_and_the_ekf_recovers(privileged, graph
     assert log["controller"].count("silent for more than") >= len(faults), log["controller"][-2000:]
     assert log["bridge"].count("brakes applied") >= len(faults), log["bridge"][-2000:]
     fused_gap = gaps.get("/odometry/filtered", {"spans_s": []})["spans_s"]
-    for fault in faults:
+    for fault, after in zip(faults, [*faults[1:], None]):
         down, up = fault["down_sim_s"], fault["up_sim_s"]
         within = [t for t in bag["truth"] if down <= t <= up]
         ok = ekf_ok_after(bag, up)
+        t0, t1 = recovered_window(ok, after["down_sim_s"] if after else math.inf)
+        recovered_error = max_error(bag, t0, t1)
         report(f"f {fault['down_s']:g} s outage: sim {down:.2f}-{up:.2f} s, {len(within)} periods; "
-               f"EKF ok {ok - up:.2f} s after; fused error 2-10 s after that {max_error(bag, ok + 2.0, ok + 10.0) * 100:.1f} cm")
+               f"EKF ok {ok - up:.2f} s after; fused error {t0 - ok:.2f}-{t1 - ok:.2f} s after that "
+               f"{recovered_error * 100:.1f} cm")
         if up - down > STOP_WITHIN_S:      # the loop ran long enough in it to see the robot stop
             assert all(bag["speed"][t] < STOPPED_M_S for t in within if t >= down + STOP_WITHIN_S)
         assert ok - up <= EKF_OK_WITHIN_S
-        assert max_error(bag, ok + 2.0, ok + 10.0) < RECOVERED_ERROR_MAX_M
+        assert recovered_error < RECOVERED_ERROR_MAX_M
         missing = [t for t in within if t not in bag["fused"]]
         if fault["down_s"] < LEASE_S and up - down < HISTORY_S:
             # Reliable and deep enough: DDS sent the EKF every wheel state once the link was back.
@@ -314,6 +321,17 @@ def losses_the_gap_allows(stamps: list[float], fault: dict, first_outage_s: floa
     after = min((t for t in stamps if t >= up - LINK_CLOCK_SLACK_S), default=up)
     beyond_s = max(0.0, down - before) + max(0.0, after - up)
     return math.ceil(rate * (beyond_s + LINK_CLOCK_SLACK_S)) + 1
+
+
+def recovered_window(ok: float, next_down: float) -> tuple[float, float]:
+    """Sim times to judge the estimate in after the EKF's "ok": RECOVERED_FROM_S after it, cut
+    where the next outage cuts the robot's recorder off the EKF (its last second at least). The
+    outages last wall seconds, so their sim spans and the EKF's recovery follow the machine's
+    speed: on a fast one (lockstep at 1.5x real time) "ok" came 2.7 s after the 5 s outage, and
+    2-10 s after it lay inside the 30 s outage that began 4 s later."""
+    end = min(ok + RECOVERED_FROM_S[1], next_down - LINK_CLOCK_SLACK_S)
+    assert end - ok >= 1.0, f"the EKF was ok at {ok:.2f} s, too late to judge before the next outage at {next_down:.2f} s"
+    return max(ok, min(ok + RECOVERED_FROM_S[0], end - 1.0)), end
 
 
 def max_error(bag: dict, t0: float, t1: float) -> float:
