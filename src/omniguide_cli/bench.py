@@ -75,7 +75,9 @@ def run_bench(args: argparse.Namespace, extra: list[str]) -> int:
         raise ValueError(f"unknown benchmark(s) {', '.join(unknown)} (known: {', '.join(BENCHMARKS + OPT_IN)})")
     if args.duration is not None and not any(n in BY_DURATION for n in names):
         raise ValueError(f"--duration is for the opt-in benchmarks ({', '.join(BY_DURATION)}); name one")
-    out = Path(args.out) if args.out else repo_root() / "runs" / ("bench-quick" if args.quick else "bench")
+    # Absolute: the benchmarks run with benchmarks/ as their working directory and write their JSON
+    # there, while the manifest and RESULTS.md are read from here (a relative --out split them).
+    out = Path(args.out).resolve() if args.out else repo_root() / "runs" / ("bench-quick" if args.quick else "bench")
     out.mkdir(parents=True, exist_ok=True)
     command = "./omniguide bench" + "".join(f" {n}" for n in args.names) + (" --quick" if args.quick else "") \
         + (f" --duration {args.duration:g}" if args.duration is not None else "") + (f" --out {args.out}" if args.out else "")
