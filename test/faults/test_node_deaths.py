@@ -249,7 +249,7 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
             killed_sim = gh.sim_time(probe)
 
             def ekf_says(text: str) -> bool:
-                status = _diag_status(probe, "omniguide_localization: ekf")
+                status = _diag_status(probe, EKF_STATUS)
                 return status is not None and status.message == text
 
             gh.wait_for(lambda: ekf_says("predict-only (zigbee timeout)"), 60.0, "the EKF predicts only")
@@ -326,7 +326,7 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
             nodes.graph.restart_policy = "restart"   # what `--restart-policy restart` gives the orchestrator
 
             def ekf_status(since_wall: float = 0.0) -> str:
-                status = _diag_status(probe, "omniguide_localization: ekf", since_wall)
+                status = _diag_status(probe, EKF_STATUS, since_wall)
                 return status.message if status is not None else ""
 
             gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
