@@ -156,8 +156,7 @@ class SimulatorNode(Node):
         """Apply ``voltage`` for one control period of physics, then publish the next period."""
         mu = _burst_mu(self.bursts, self.sim_time)
         self.plant.set_floor_mu(self.p["floor_mu"] if mu is None else mu)
-        for _ in range(self.physics_steps_per_period):
-            self.plant.step(voltage)
+        self.plant.step(voltage, self.physics_steps_per_period)
         self.period_index += 1
         self.counters["periods"] += 1
         if self.duration_reached():

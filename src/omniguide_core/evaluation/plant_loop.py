@@ -74,8 +74,7 @@ def simulate_on_plant(scenario: Scenario, nominal: RobotParams | None = None, ph
             rows["truth"][k], rows["reference"][k], rows["feedback"][k] = truth, sample.pose, state.pose
             rows["odom"][k], rows["voltage"][k] = odom_pose, out.voltage
             saturated[k], beta_hat[k] = out.saturated, out.beta_hat
-            for _ in range(substeps):
-                plant.step(out.voltage)
+            plant.step(out.voltage, substeps)
     return RunRecord(t=np.arange(n) * period, truth_pose=rows["truth"], reference_pose=rows["reference"],
                      feedback_pose=rows["feedback"], voltage=rows["voltage"], saturated=saturated,
                      beta_hat=beta_hat, odom_pose=rows["odom"])

@@ -176,7 +176,16 @@ class WheelDrive:
 
     def torque(self, voltage: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """k_i u_i - c_i omega_i - f_i tanh(omega_i / eps) [Nm]: (3.10) without the traction."""
-        return self.gain * voltage - self.viscous * omega - self.coulomb * np.tanh(omega / self.smoothing)
+        return self.torque_of(self.gain * voltage, omega, self.spin_sign(omega))
+
+    def spin_sign(self, omega: np.ndarray) -> np.ndarray:
+        """tanh(omega_i / eps): the smoothed sign of the spin that every dry friction opposes."""
+        return np.tanh(omega / self.smoothing)
+
+    def torque_of(self, applied: np.ndarray, omega: np.ndarray, spin_sign: np.ndarray) -> np.ndarray:
+        """:meth:`torque` from its parts, for a step that evaluates it at several omega under one
+        voltage: ``applied`` = k_i u_i, ``spin_sign`` = :meth:`spin_sign` (omega)."""
+        return applied - self.viscous * omega - self.coulomb * spin_sign
 
 
 # --------------------------------------------------------------------------------------------

@@ -265,18 +265,21 @@ class PyBulletPlant:
         self._normal_loads = np.full(WHEEL_COUNT, self._params.mass * GRAVITY / WHEEL_COUNT)
         self._ground_force = np.zeros(3)
 
-    def step(self, voltages: ArrayLike) -> None:
-        """Advance one physics period with the motor ``voltages`` [V] held (clipped to +-limit)."""
+    def step(self, voltages: ArrayLike, steps: int = 1) -> None:
+        """Advance ``steps`` physics periods with the motor ``voltages`` [V] held (clipped to +-limit).
+
+        A control period holds one command over its physics steps: the voltages are checked,
+        clipped and put through the driver's dead zone once for all of them."""
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise PlantInputError(f"'steps' must be an integer >= 0, got {steps!r}")
+        held = self._checked_voltages(voltages)
         self._bullet()
-        self._advance(self._checked_voltages(voltages))
+        self._advance_held(held, int(steps))
 
     def step_for(self, voltages: ArrayLike, duration: float) -> None:
         """Advance ``duration`` [s] (rounded to whole physics periods) with ``voltages`` held."""
         duration = _finite_scalar("duration", duration, 0.0, inclusive=True)
-        held = self._checked_voltages(voltages)
-        self._bullet()
-        for _ in range(int(round(duration * self._physics_hz))):
-            self._advance(held)
+        self.step(voltages, int(round(duration * self._physics_hz)))
 
     def set_brake(self, applied: bool) -> None:
         """Apply or release the fail-safe wheel brakes (the bridge's brake line)."""
@@ -316,10 +319,16 @@ class PyBulletPlant:
         limit = self._params.voltage_limit
         return np.minimum(np.maximum(voltages, -limit), limit)
 
-    def _advance(self, voltages: np.ndarray) -> None:
-        if self._imperfections is not None:
-            self._advance_imperfect(voltages)
+    def _advance_held(self, voltages: np.ndarray, steps: int) -> None:
+        if self._imperfections is None:
+            for _ in range(steps):
+                self._advance(voltages)
             return
+        driven = dead_zone(voltages, self._imperfections.dead_zone_v)   # what the driver passes on
+        for _ in range(steps):
+            self._advance_imperfect(driven)
+
+    def _advance(self, voltages: np.ndarray) -> None:
         position, orientation = self._get_pose(self._chassis)
         linear, angular = self._get_velocity(self._chassis)
         to_world = rotation(self._euler(orientation)[2])
@@ -338,8 +347,9 @@ class PyBulletPlant:
         self._wheel_angles += self._omega * self._dt
         self._steps += 1
 
-    def _advance_imperfect(self, voltages: np.ndarray) -> None:
-        """:meth:`_advance` for a platform with imperfections (the ideal path stays as it was)."""
+    def _advance_imperfect(self, driven: np.ndarray) -> None:
+        """:meth:`_advance` for a platform with imperfections (the ideal path stays as it was);
+        ``driven``: the voltages past the driver's dead zone."""
         imperfect = self._imperfections
         geometry = self._geometry
         position, orientation = self._get_pose(self._chassis)
@@ -359,7 +369,7 @@ class PyBulletPlant:
         if imperfect.rolling_resistance:
             resisting = resisting + imperfect.rolling_resistance * self._drive.radius * loads
         self._omega, self._traction = implicit_wheel_step_per_wheel(
-            self._omega, contact_speed, dead_zone(voltages, imperfect.dead_zone_v), self._drive, self._dt,
+            self._omega, contact_speed, driven, self._drive, self._dt,
             self._slip_stiffness, mu * loads, resisting)
         self._slip = self._drive.radius * self._omega - contact_speed
         body_force = geometry.drive.T @ self._traction                         # (3.8)

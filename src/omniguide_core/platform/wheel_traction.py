@@ -53,15 +53,19 @@ def implicit_wheel_step_per_wheel(omega: np.ndarray, contact_speed: np.ndarray, 
     b = slip_stiffness
     h = 1e-3 * drive.smoothing
 
+    applied = drive.gain * voltage      # k_i u_i: the same at omega and at omega + h
+
     def wheel_torque(w: np.ndarray) -> np.ndarray:
-        return drive.torque(voltage, w) - resisting_torque * np.tanh(w / drive.smoothing)
+        spin_sign = drive.spin_sign(w)
+        return drive.torque_of(applied, w, spin_sign) - resisting_torque * spin_sign
 
     tau = wheel_torque(omega)
     tau_slope = (wheel_torque(omega + h) - tau) / h
     inertia_rate = drive.inertia / dt
     damping = inertia_rate - tau_slope
     free_term = inertia_rate * omega + tau - tau_slope * omega
-    omega_stuck = (free_term + b * r * contact_speed) / (damping + b * r * r)
+    stiffness_r = b * r                 # b r_i, both uses the same product (b r) first
+    omega_stuck = (free_term + stiffness_r * contact_speed) / (damping + stiffness_r * r)
     traction = b * (r * omega_stuck - contact_speed)
     slipping = np.abs(traction) > traction_limit
     traction = np.minimum(np.maximum(traction, -traction_limit), traction_limit)

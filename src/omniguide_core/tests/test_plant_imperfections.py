@@ -91,6 +91,30 @@ def test_ideal_imperfections_step_the_plant_exactly_as_the_ideal_path():
     np.testing.assert_array_equal(results[0], results[1])
 
 
+@pytest.mark.parametrize("profile", ["ideal", "thesis_hall"])
+def test_a_held_command_over_n_steps_is_n_single_steps_to_the_bit(profile):
+    # step(u, n) checks, clips and dead-zones u once for its n physics steps (the simulator's
+    # control period): the physics must be exactly that of n calls of step(u)
+    imperfections = None if profile == "ideal" else PLANT_PROFILES[profile].draw(np.random.default_rng(3))
+    commands = [np.array([6.0, -24.0, 3.0, 24.0]), np.array([0.1, -0.3, 30.0, -5.0]), np.zeros(4)]
+    results = []
+    for batched in (False, True):
+        with PyBulletPlant(NOMINAL, floor_mu=0.3, imperfections=imperfections) as world:
+            world.reset([0.3, -0.2, 0.7])
+            for k in range(60):
+                u = commands[k % 3]
+                if batched:
+                    world.step(u, 10)
+                else:
+                    for _ in range(10):
+                        world.step(u)
+            results.append(np.concatenate([world.pose, world.world_velocity, world.wheel_rates, world.wheel_angles,
+                                           world.traction_forces, world.slip_velocities, world.normal_loads,
+                                           [world.time]]))
+    assert results[1][-1] == pytest.approx(0.6)
+    np.testing.assert_array_equal(results[0], results[1])
+
+
 def test_the_nominal_wheel_drive_is_the_thesis_motor_model_to_the_bit():
     # implicit_wheel_step (identical wheels) is the per-wheel step on WheelDrive.of(params): the
     # ideal plant stays what it was only if these torques are motor.py's (3.10) exactly

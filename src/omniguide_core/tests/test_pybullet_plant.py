@@ -284,6 +284,12 @@ def test_bad_commands_are_refused_and_closed_plant_says_so():
         world.set_floor_mu(-1.0)
     with pytest.raises(ValueError, match="duration"):
         world.step_for(np.zeros(4), -0.1)
+    for steps in (-1, 1.5, True, "10"):
+        with pytest.raises(ValueError, match="steps"):
+            world.step(np.zeros(4), steps)
+    assert world.time == 0.0
+    world.step(np.zeros(4), 0)
+    assert world.time == 0.0
     with pytest.raises(ValueError, match="pose"):
         world.reset([0.0, math.nan, 0.0])
     world.close()
