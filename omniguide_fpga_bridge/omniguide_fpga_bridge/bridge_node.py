@@ -173,9 +173,10 @@ class BridgeNode(Node):
             for i, count in enumerate(counts):
                 self.registers.set_qep(i, int(count))
             raw = [self.registers.read(self.registers.offset_of(f"QEP{i}")) for i in range(4)]
+            driven = self.dac_volts()    # what the motors got over the period these counts end
         unwrapped = np.array([u.update(r) for u, r in zip(self.unwrapper, raw)], dtype=np.int64)
-        omega = self.watch_encoders(unwrapped, self.velocity.update(unwrapped))
-        self.watch_slip(omega)
+        omega = self.watch_encoders(unwrapped, self.velocity.update(unwrapped), driven)
+        self.watch_slip(omega, driven)
         pose = self.odometry.update(omega, dt)
         self.last_wheel_stamp = stamp
         self.last_wheel_msg_stamp = msg.header.stamp
@@ -189,12 +190,12 @@ class BridgeNode(Node):
         self.pub_wheels.publish(self.last_outputs[0])
         self.pub_odom.publish(self.last_outputs[1])
 
-    def watch_encoders(self, unwrapped: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    def watch_encoders(self, unwrapped: np.ndarray, omega: np.ndarray, driven: np.ndarray) -> np.ndarray:
         """FAULT_FLAGS.ENCODER_FROZEN while a QEP channel is frozen (the core's EncoderFreezeDetector);
         the frozen wheel's speed from the other three, so the odometry stays usable."""
         frozen_before = self.encoder_watch.frozen.copy()
         with self.lock:
-            newly = self.encoder_watch.update(unwrapped, self.dac_volts())
+            newly = self.encoder_watch.update(unwrapped, driven)
             if self.encoder_watch.frozen.any():
                 self.registers.set_fault(Fault.ENCODER_FROZEN)   # raised again after a CLEAR_FAULTS while it lasts
         for channel in newly:
@@ -205,10 +206,10 @@ class BridgeNode(Node):
             self.slip_watch.reset()    # a wheel's speed changed source: that step is no acceleration
         return self.encoder_watch.repair(omega)
 
-    def watch_slip(self, omega: np.ndarray) -> None:
+    def watch_slip(self, omega: np.ndarray, driven: np.ndarray) -> None:
         """FAULT_FLAGS.WHEEL_SLIP while the core's WheelSlipDetector says a wheel slips (not latched)."""
         with self.lock:
-            started = self.slip_watch.update(omega, self.dac_volts())
+            started = self.slip_watch.update(omega, driven)
             self.registers.set_wheel_slip(self.slip_watch.slipping)
         if started:
             self.counters["wheel_slips"] += 1

@@ -3,7 +3,6 @@ Jacobians (:func:`odometry_step`), the RSSI measurement model of the tight updat
 (:func:`rssi_model`) and the chi-square gate of every update (:func:`chi2_gate`)."""
 from __future__ import annotations
 
-import functools
 import math
 
 import numpy as np
@@ -11,7 +10,7 @@ from scipy.special import erf, gammaincinv
 
 from omniguide_core.localization.dead_reckoning import rk2_step
 from omniguide_core.localization.radio import ReaderCalibration, rssi_dbm
-from omniguide_core.platform.kinematics import wheel_matrix_body_pinv
+from omniguide_core.platform.kinematics import body_wheel_matrices
 from omniguide_core.platform.params import RobotParams
 
 LN10 = math.log(10.0)
@@ -57,7 +56,7 @@ def odometry_step(pose, omega_prev, omega_now, dt: float,
     new = rk2_step(x, omega_prev, omega_now, dt, params)  # validates its inputs
     dx, dy = new[0] - x[0], new[1] - x[1]
     F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-    Q_pinv = _body_pinv(params.arrangement_angle, params.base_radius)
+    _, Q_pinv = body_wheel_matrices(params.arrangement_angle, params.base_radius)   # P#(theta) = R(theta) Q#
     c0, s0, c1, s1 = math.cos(x[2]), math.sin(x[2]), math.cos(new[2]), math.sin(new[2])
     half_tr = 0.5 * dt * params.wheel_radius
     rotation_sum = half_tr * np.array([[c0 + c1, -(s0 + s1)], [s0 + s1, c0 + c1]])
@@ -75,9 +74,3 @@ def odometry_step(pose, omega_prev, omega_now, dt: float,
     return new, F, G
 
 
-@functools.lru_cache(maxsize=8)
-def _body_pinv(delta: float, base_radius: float) -> np.ndarray:
-    """Q#(delta) of kinematics (read-only cached copy); P#(theta) = R(theta) Q#(delta)."""
-    matrix = wheel_matrix_body_pinv(delta, base_radius)
-    matrix.setflags(write=False)
-    return matrix

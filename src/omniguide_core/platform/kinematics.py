@@ -11,6 +11,7 @@ matrix here is built from one function, :func:`_wheel_matrix`.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Union
 
@@ -130,17 +131,27 @@ def world_velocity_from_wheel_speeds(theta: float, omega: ArrayLike, params: Rob
     return P_pinv @ (params.wheel_radius * omega)
 
 
+@functools.lru_cache(maxsize=64)
+def body_wheel_matrices(delta: float, base_radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Q(delta) and Q#(delta), kept read-only per robot: the body-frame conversions run several
+    times a control period (bridge, controller, EKF) with one robot's constants."""
+    matrices = wheel_matrix_body(delta, base_radius), wheel_matrix_body_pinv(delta, base_radius)
+    for matrix in matrices:
+        matrix.flags.writeable = False
+    return matrices
+
+
 def wheel_speeds_from_body_twist(twist: ArrayLike, params: RobotParams) -> np.ndarray:
     """omega = Q(delta) s_dot / r of (3.9) [rad/s], shape (4,)."""
     twist = as_finite_vector("twist", twist, 3)
-    Q = wheel_matrix_body(params.arrangement_angle, params.base_radius)
+    Q, _ = body_wheel_matrices(params.arrangement_angle, params.base_radius)
     return Q @ twist / params.wheel_radius
 
 
 def body_twist_from_wheel_speeds(omega: ArrayLike, params: RobotParams) -> np.ndarray:
     """s_dot = Q#(delta) r omega, the least-squares inverse of (3.9), shape (3,)."""
     omega = as_finite_vector("omega", omega, 4)
-    Q_pinv = wheel_matrix_body_pinv(params.arrangement_angle, params.base_radius)
+    _, Q_pinv = body_wheel_matrices(params.arrangement_angle, params.base_radius)
     return Q_pinv @ (params.wheel_radius * omega)
 
 

@@ -11,6 +11,7 @@ from omniguide_core.platform.kinematics import (
     rotation,
     rotation_rate,
     wheel_matrix_body,
+    wheel_matrix_body_pinv,
     wheel_matrix_world,
     wheel_matrix_world_pinv,
     wheel_speeds_from_body_twist,
@@ -62,6 +63,20 @@ def test_body_twist_to_wheel_speeds_and_back_round_trips():
             back = body_twist_from_wheel_speeds(wheel_speeds_from_body_twist(twist, params), params)
             worst = max(worst, np.max(np.abs(back - twist)))
     assert worst < 1e-13
+
+
+def test_body_conversions_use_q_and_its_left_inverse_for_each_robot_unchanged_by_their_callers():
+    # Q and Q# are kept per (delta, L) between calls: a result changed in place by a caller
+    # must not change the next one, and two robots must not share theirs
+    omega = np.array([1.0, -2.0, 0.5, 3.0])
+    for delta, radius in ((0.0, 0.26), (0.3, 0.26), (0.0, 0.31), (0.0, 0.26)):
+        params = RobotParams(arrangement_angle=delta, base_radius=radius)
+        twist = body_twist_from_wheel_speeds(omega, params)
+        np.testing.assert_array_equal(twist, wheel_matrix_body_pinv(delta, radius) @ (params.wheel_radius * omega))
+        speeds = wheel_speeds_from_body_twist(twist, params)
+        np.testing.assert_array_equal(speeds, wheel_matrix_body(delta, radius) @ twist / params.wheel_radius)
+        twist[:] = 1e9
+        speeds[:] = -1e9
 
 
 def test_world_velocity_to_wheel_speeds_and_back_round_trips():
