@@ -5,6 +5,13 @@ platform driving along a 45 deg line at 0.2 m/s (the feed-forward of the steady 
 pinned core. Also timed: the same stepping plus reading the state the simulator node publishes
 every 10 ms (wheel angles and rates, traction, pose, velocity), and the core model's RK4 step
 (OmniDynamics.step) that the model runner uses instead, for comparison.
+
+Per control period (issue 15): the CPU time of one 10 ms period of physics as the simulator node
+steps it, ``step(u, 10)`` (the command checked, clipped and dead-zoned once), against ten
+``step(u)`` calls (how the node stepped before ec7d482; that commit's saving in the wheel step
+itself is in both), on the ideal plant and on a
+``thesis_hall`` robot (seed 1); the two paths alternate in one run and give the same physics to
+the bit (src/omniguide_core/tests/test_plant_imperfections.py).
 """
 from __future__ import annotations
 
@@ -17,9 +24,11 @@ from omniguide_core.platform.dynamics import OmniDynamics
 from omniguide_core.platform.kinematics import wheel_speeds_from_world_velocity
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.pybullet_plant import PyBulletPlant
+from omniguide_core.platform.realism import PLANT_PROFILES
 
 PHYSICS_HZ = 1000.0
 STATE_READ_EVERY = 10          # the simulator publishes once per 10 ms control period
+PERIOD_REPEATS = 5             # alternating blocks of each path per profile; the median is reported
 
 
 def cruise_voltage(params: RobotParams) -> np.ndarray:
@@ -67,6 +76,32 @@ def time_rk4(seconds: float) -> dict:
             "real_time_factor_at_1khz": round(steps / wall / PHYSICS_HZ, 2)}
 
 
+def time_control_periods(periods: int) -> dict:
+    """CPU ms per 10 ms control period of physics, step(u, 10) against 10 x step(u), per profile."""
+    params = RobotParams()
+    voltage = cruise_voltage(params)
+    results = {}
+    for profile in ("ideal", "thesis_hall"):
+        imperfections = None if profile == "ideal" else PLANT_PROFILES[profile].draw(np.random.default_rng(1))
+        with PyBulletPlant(params, physics_hz=PHYSICS_HZ, imperfections=imperfections) as plant:
+            plant.reset([0.0, 0.0, 0.0])
+            blocks: dict[str, list[float]] = {"batched": [], "single_steps": []}
+            for _ in range(PERIOD_REPEATS):
+                for path in blocks:
+                    began = time.process_time()
+                    for _ in range(periods):
+                        if path == "batched":
+                            plant.step(voltage, STATE_READ_EVERY)
+                        else:
+                            for _ in range(STATE_READ_EVERY):
+                                plant.step(voltage)
+                    blocks[path].append((time.process_time() - began) * 1e3 / periods)
+        batched, single = (float(np.median(blocks[k])) for k in ("batched", "single_steps"))
+        results[profile] = {"batched_ms": round(batched, 4), "single_steps_ms": round(single, 4),
+                            "ratio": round(batched / single, 3), "periods_per_block": periods}
+    return results
+
+
 def main() -> None:
     args = common.arguments(__doc__.splitlines()[0])
     began, started = time.monotonic(), common.now_iso()
@@ -75,12 +110,15 @@ def main() -> None:
     results = {"pinned_cpu": cpu, "physics_hz": PHYSICS_HZ, "simulated_s": seconds,
                "pybullet_step": time_pybullet(seconds, read_state=False),
                "pybullet_step_and_publish_reads": time_pybullet(seconds, read_state=True),
-               "core_rk4_step": time_rk4(min(seconds, 5.0))}
+               "core_rk4_step": time_rk4(min(seconds, 5.0)),
+               "control_period_cpu": time_control_periods(100 if args.quick else 400)}
     plain = results["pybullet_step"]
     summary = (f"PyBulletPlant {plain['steps_per_s']:.0f} steps/s = real-time factor {plain['real_time_factor_at_1khz']:.1f} "
                f"at 1 kHz over the wall time, {plain['real_time_factor_at_median_step']:.1f} at the median step "
                f"({plain['step_us']['p50']:.0f} us, p99 {plain['step_us']['p99']:.0f} us); "
-               f"core RK4 {results['core_rk4_step']['steps_per_s']:.0f} steps/s")
+               f"core RK4 {results['core_rk4_step']['steps_per_s']:.0f} steps/s; a 10 ms period of thesis_hall "
+               f"physics {results['control_period_cpu']['thesis_hall']['batched_ms']:.3f} ms CPU "
+               f"(x{results['control_period_cpu']['thesis_hall']['ratio']:.2f} of ten single steps)")
     common.finish("physics", args, began, started, results, summary)
 
 
@@ -95,11 +133,20 @@ def render(document: dict) -> str:
         rows.append([label, item["steps_per_s"], item["real_time_factor_at_1khz"],
                      item.get("real_time_factor_at_median_step"), step.get("p50"), step.get("p99")])
     plain = r["pybullet_step"]
+    periods = []
+    if "control_period_cpu" in r:      # older runs' JSON has no such rows
+        period_rows = [[profile, item["batched_ms"], item["single_steps_ms"], f"x{item['ratio']:.2f}"]
+                       for profile, item in r["control_period_cpu"].items()]
+        periods = ["", "CPU per 10 ms control period of physics (median of alternating blocks, one run): the simulator "
+                   "node's `step(u, 10)` against ten `step(u)` calls (how it stepped before ec7d482; that commit's "
+                   "saving in the wheel step itself is in both columns); the same physics to the bit.", "",
+                   common.table(["plant", "step(u, 10) [ms]", "10 x step(u) [ms]", "new / old"], period_rows)]
     return "\n".join([
         f"{r['simulated_s']:g} s of simulated time at {r['physics_hz']:g} Hz, DIRECT mode, pinned to CPU {r['pinned_cpu']}.",
         "",
         common.table(["what", "steps/s (wall)", "real-time factor at 1 kHz (wall)", "real-time factor at the median step",
                       "step p50 [us]", "step p99 [us]"], rows),
+        *periods,
         "",
         (f"The physics alone runs {plain['real_time_factor_at_1khz']:.1f}x faster than real time at 1 kHz over the "
          f"wall time ({plain['real_time_factor_at_median_step']:.1f}x at the median step, which other processes "
