@@ -22,6 +22,11 @@ run is 7200 s of simulated time, over an hour of wall time on a 2-core machine.
 * /odometry/filtered: position std sqrt(max(P_xx, P_yy)) (as the EKF reports it), its maximum
   after the initialization and its mean and maximum over the first and the last 10 % of the
   time after it.
+* Error against the ground truth (issue 14, point 5), per kept period after the initialization:
+  the fused pose's (/odometry/filtered) and dead reckoning's (/odom, whose frame starts at the
+  true start), position and heading; rms, mean and max over the first and the last 10 %. A
+  bounded fused error keeps its last-10 % rms within 1.5x of its first while odometry drifts.
+* ``--set KEY=VALUE``: scenario overrides for the tour (e.g. ``plant.profile=thesis_hall``).
 * Memory: VmRSS of every node process every 10 s of wall time (benchmarks/_graph.py); the value
   60 s after the start, at the end, and the least-squares growth per simulated hour.
 
@@ -59,6 +64,9 @@ JUMP_M = 0.05
 # Judgements of behind(): the covariance "bounded" if its last-10 % mean is within 50 % of its
 # first-10 % mean; memory "flat" below 10 MiB per simulated hour.
 COVARIANCE_GROWTH_LIMIT = 1.5
+ERROR_GROWTH_LIMIT = 1.5     # the fused error "bounded": last-10 % rms within 1.5x of the first's (issue 14)
+FUSED_GAIN_MIN = 2.0         # fused at least 2x better than odometry alone over the last 10 % (issue 14)
+PAIRING_HORIZON = 200        # kept periods a pose waits for its partner of the same period
 RSS_FLAT_MIB_PER_HOUR = 10.0
 WALL_PER_SIM_S = 2.0         # without a --budget-s: the wall limit per simulated second (RTF 0.5)
 STARTUP_RESERVE_S = 120.0    # graph start-up, the stop and the figures, out of the budget
@@ -69,6 +77,8 @@ def options(parser) -> None:
                         help=f"simulated seconds of touring (default {DEFAULT_DURATION_S:g}, --quick {QUICK_DURATION_S:g})")
     parser.add_argument("--feedback", choices=("fused", "odom", "truth"), default=FEEDBACK,
                         help="the controller's feedback (default fused: the EKF's covariance needs the EKF)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a scenario override for the tour, e.g. plant.profile=thesis_hall (repeatable)")
 
 
 def tour_overrides(duration_s: float) -> tuple[list[str], int, float]:
@@ -133,6 +143,10 @@ class TourProbe:
         self.controller_counters: dict[str, float] = {}
         self.initial_pose_stamps: list[float] = []
         self.filtered = array("d")          # stamp, position std, heading std, per kept period
+        # stamp, position error [m], |heading error| [rad] against the truth of the same period
+        self.errors = {"fused": array("d"), "odometry": array("d")}
+        self._truth_at: dict[int, np.ndarray] = {}
+        self._fused_waiting: dict[int, np.ndarray] = {}
         self._probe = _graph.ProbeNode(supervisor_node, "long_run_probe")
         self._subscriptions = self._subscribe(self._probe.node)
 
@@ -204,6 +218,8 @@ class TourProbe:
             except RejectedMessage:
                 self.rejected_poses += 1
                 return
+            if slot == 1:
+                self._truth_arrived(period, pose)
             pair = self._pending.setdefault(period, [None, None])
             pair[slot] = pose
             if pair[0] is not None and pair[1] is not None:
@@ -217,6 +233,7 @@ class TourProbe:
         from omniguide_core.platform.kinematics import wrap_angle
         steps = self.steps
         steps["max_drift_m"] = max(steps["max_drift_m"], float(np.hypot(*(odom[:2] - truth[:2]))))
+        self._record_error("odometry", period, odom, truth)
         if self._last_pair is not None:
             last_period, last_odom, last_truth = self._last_pair
             odom_step = float(np.hypot(*(odom[:2] - last_odom[:2])))
@@ -250,9 +267,33 @@ class TourProbe:
 
     # -- the EKF
     def _filtered(self, msg, period: int, stamp: float) -> None:
+        from omniguide_ros.convert import RejectedMessage, checked_pose
         covariance = msg.pose.covariance
         self.filtered.extend((stamp, math.sqrt(max(covariance[0], covariance[7], 0.0)),
                               math.sqrt(max(covariance[35], 0.0))))
+        try:
+            pose = checked_pose(msg.pose.pose, "fused")
+        except RejectedMessage:
+            self.rejected_poses += 1
+            return
+        truth = self._truth_at.get(period)
+        if truth is None:     # the truth of this period is still on its way
+            self._fused_waiting[period] = pose
+            _forget_before(self._fused_waiting, period - PAIRING_HORIZON * self.decimation)
+        else:
+            self._record_error("fused", period, pose, truth)
+
+    def _truth_arrived(self, period: int, truth: np.ndarray) -> None:
+        self._truth_at[period] = truth
+        _forget_before(self._truth_at, period - PAIRING_HORIZON * self.decimation)
+        fused = self._fused_waiting.pop(period, None)
+        if fused is not None:
+            self._record_error("fused", period, fused, truth)
+
+    def _record_error(self, name: str, period: int, pose: np.ndarray, truth: np.ndarray) -> None:
+        from omniguide_core.platform.kinematics import wrap_angle
+        self.errors[name].extend((period / self.rate_hz, float(np.hypot(*(pose[:2] - truth[:2]))),
+                                  abs(wrap_angle(float(pose[2] - truth[2])))))
 
     def _initial_pose(self, msg) -> None:
         self.initial_pose_stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
@@ -264,6 +305,7 @@ class TourProbe:
                 "sim_span_s": None if first is None else [first / self.rate_hz, last / self.rate_hz],
                 "kept_periods": dict(self.kept), "lost_by_probe": self._lost(), "qep": self._qep(),
                 "odometry": self._odometry(), "beta_hat": self._beta(), "covariance": self._covariance(),
+                "error_vs_truth": self._error_vs_truth(),
                 "controller": dict(self.controller_counters)}
 
     def _lost(self) -> dict:
@@ -330,6 +372,46 @@ class TourProbe:
         return result
 
 
+    def _error_vs_truth(self) -> dict:
+        """Fused and odometry error against the truth, first and last 10 % of the time after the
+        initialization (after the first kept period when there is none)."""
+        result: dict = {}
+        for name, values in self.errors.items():
+            data = np.frombuffer(values, dtype=float).reshape(-1, 3) if len(values) else np.zeros((0, 3))
+            if self.initial_pose_stamps:
+                data = data[data[:, 0] >= self.initial_pose_stamps[0]]
+            if len(data) < 2:
+                result[name] = {"samples": int(len(data)), "not_measured": f"fewer than 2 {name} poses paired with the truth"}
+                continue
+            t0, t1 = float(data[0, 0]), float(data[-1, 0])
+            edge = EDGE_FRACTION * (t1 - t0)
+            result[name] = {"samples": int(len(data)), "span_s": [round(t0, 2), round(t1, 2)],
+                            "all": _error_stats(data), "first_10pct": _error_stats(data[data[:, 0] <= t0 + edge]),
+                            "last_10pct": _error_stats(data[data[:, 0] >= t1 - edge])}
+        fused, odometry = result.get("fused", {}), result.get("odometry", {})
+        if "last_10pct" in fused:
+            first = fused["first_10pct"]["rms_m"]
+            fused["last_to_first_rms"] = round(fused["last_10pct"]["rms_m"] / first, 3) if first > 0 else None
+            if "last_10pct" in odometry and fused["last_10pct"]["rms_m"] > 0:
+                result["odometry_to_fused_last_10pct_rms"] = round(
+                    odometry["last_10pct"]["rms_m"] / fused["last_10pct"]["rms_m"], 3)
+        return result
+
+
+def _forget_before(waiting: dict, period: int) -> None:
+    """Drop the entries of periods before ``period`` (their partner never came)."""
+    if len(waiting) > 2 * PAIRING_HORIZON:
+        for old in [p for p in waiting if p < period]:
+            del waiting[old]
+
+
+def _error_stats(rows: np.ndarray) -> dict:
+    """rms, mean and max of the position error [m] and the heading rms [deg] of (stamp, position, heading) rows."""
+    return {"samples": int(len(rows)), "rms_m": round(float(np.sqrt(np.mean(rows[:, 1] ** 2))), 5),
+            "mean_m": round(float(rows[:, 1].mean()), 5), "max_m": round(float(rows[:, 1].max()), 5),
+            "heading_rms_deg": round(math.degrees(float(np.sqrt(np.mean(rows[:, 2] ** 2)))), 3)}
+
+
 def header_stamp_s(raw: bytes) -> float:
     """The header stamp [s] of a serialized message whose first field is a std_msgs/Header, read
     from its CDR bytes: 4 bytes of encapsulation (the second one's low bit set = little endian),
@@ -354,6 +436,7 @@ def main() -> None:
     duration = args.duration if args.duration is not None else (QUICK_DURATION_S if args.quick else DEFAULT_DURATION_S)
     overrides, laps, lap_s = tour_overrides(duration)
     overrides.append(f"controller.feedback={args.feedback}")
+    overrides += args.set
     wall_limit = (args.budget_s - STARTUP_RESERVE_S) if args.budget_s is not None \
         else WALL_PER_SIM_S * duration + STARTUP_RESERVE_S
     print(f"[bench] long_run: {duration:g} s of {SCENARIO} ({laps} laps of {lap_s:.1f} s), feedback {args.feedback}, "
@@ -409,6 +492,12 @@ def summary(r: dict) -> str:
                  f"{cov['last_10pct']['mean_m'] * 100:.1f} vs first 10 % {cov['first_10pct']['mean_m'] * 100:.1f} cm")
     else:
         text += f"; covariance not measured ({cov.get('not_measured')})"
+    errors = r.get("error_vs_truth", {})
+    if "last_10pct" in errors.get("fused", {}) and "last_10pct" in errors.get("odometry", {}):
+        fused, odom = errors["fused"], errors["odometry"]
+        text += (f"; fused error rms first / last 10 % {fused['first_10pct']['rms_m'] * 100:.1f} / "
+                 f"{fused['last_10pct']['rms_m'] * 100:.1f} cm, odometry {odom['first_10pct']['rms_m'] * 100:.1f} / "
+                 f"{odom['last_10pct']['rms_m'] * 100:.1f} cm")
     if growth[1] is not None:
         text += f"; RSS growth max {growth[0]:+.1f} MiB per simulated hour ({growth[1]})"
     return text
@@ -432,7 +521,8 @@ def render(document: dict) -> str:
         + ", ".join(f"{k} {v}" for k, v in r["lost_by_probe"].items()) + ".",
         "",
     ]
-    lines += _render_qep(r) + _render_odometry(r) + _render_beta(r) + _render_covariance(r) + _render_memory(run)
+    lines += (_render_qep(r) + _render_odometry(r) + _render_beta(r) + _render_covariance(r) + _render_errors(r)
+              + _render_memory(run))
     return "\n".join(lines)
 
 
@@ -481,6 +571,29 @@ def _render_covariance(r: dict) -> list[str]:
                            100 * c["last_10pct"]["max_m"]]]), ""]
 
 
+def _render_errors(r: dict) -> list[str]:
+    e = r.get("error_vs_truth")
+    if e is None:     # older runs' JSON
+        return []
+    rows = []
+    for name in ("fused", "odometry"):
+        v = e.get(name, {})
+        if "not_measured" in v or not v:
+            rows.append([name, "not measured", "", "", ""])
+            continue
+        for window in ("first_10pct", "last_10pct", "all"):
+            w = v[window]
+            rows.append([name, window.replace("_10pct", " 10 %"), 100 * w["rms_m"], 100 * w["max_m"], w["heading_rms_deg"]])
+    fused = e.get("fused", {})
+    text = ["Error against the ground truth after the initialization, per kept period:", "",
+            common.table(["pose", "window", "position rms [cm]", "max [cm]", "heading rms [deg]"], rows), ""]
+    if fused.get("last_to_first_rms") is not None:
+        text += [f"Fused last 10 % / first 10 % rms x{fused['last_to_first_rms']:g} (bounded: <= "
+                 f"x{ERROR_GROWTH_LIMIT:g}); odometry / fused over the last 10 %: "
+                 f"x{e.get('odometry_to_fused_last_10pct_rms')}.", ""]
+    return text
+
+
 def _render_memory(run: dict) -> list[str]:
     rss = run.get("rss", {})
     rows = [[name, v.get("first_mib"), v.get("start_mib"), v.get("end_mib"), v.get("peak_mib"),
@@ -513,11 +626,28 @@ def behind(document: dict) -> list[str]:
     elif c["last_to_first_mean"] is not None and c["last_to_first_mean"] > COVARIANCE_GROWTH_LIMIT:
         items.append(f"the EKF position std grew: last 10 % mean {c['last_10pct']['mean_m'] * 100:.1f} cm against "
                      f"{c['first_10pct']['mean_m'] * 100:.1f} cm in the first 10 %")
+    items += _errors_behind(r.get("error_vs_truth"))
     for name, v in r["run"].get("rss", {}).items():
         growth = v.get("mib_per_sim_hour")
         if growth is not None and growth > RSS_FLAT_MIB_PER_HOUR:
             items.append(f"{name}'s memory grows {growth:.1f} MiB per simulated hour ({v['start_mib']} -> "
                          f"{v['end_mib']} MiB)")
+    return items
+
+
+def _errors_behind(e: dict | None) -> list[str]:
+    if e is None:
+        return ["not measured: the error against the ground truth (a run before the benchmark measured it)"]
+    fused = e.get("fused", {})
+    if "last_to_first_rms" not in fused:
+        return [f"not measured: the fused error against the ground truth ({fused.get('not_measured', 'no EKF')})"]
+    items = []
+    if fused["last_to_first_rms"] is not None and fused["last_to_first_rms"] > ERROR_GROWTH_LIMIT:
+        items.append(f"the fused error grew: last 10 % rms {fused['last_10pct']['rms_m'] * 100:.1f} cm against "
+                     f"{fused['first_10pct']['rms_m'] * 100:.1f} cm in the first 10 %")
+    gain = e.get("odometry_to_fused_last_10pct_rms")
+    if gain is not None and gain < FUSED_GAIN_MIN:
+        items.append(f"fused only x{gain:g} better than odometry alone over the last 10 % (issue 14 asks x{FUSED_GAIN_MIN:g})")
     return items
 
 
