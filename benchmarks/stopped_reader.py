@@ -1,0 +1,160 @@
+"""stopped_reader: what a stopped reader process does to a writer and to the other readers.
+
+Why test_lossless_recording's SIGSTOPped recorder sometimes stalls the loop at once instead of
+letting it run on to recorder_max_lag_s and hold (stop 26's hog run): a publisher process writes 9
+reliable topics (KEEP_LAST 1000, JointState) every ~2.5 ms; two subscriber processes start
+beside it, one of which is SIGSTOPped STOPS times for STOP_S each (SIGCONT between, a random
+10-90 ms). Measured: the publisher's longest call of its 9 publishes, and the longest gap between
+two messages at the subscriber that was never stopped. Cases: the stopped process reads the 9
+topics on Fast DDS's default transports (shared memory and UDPv4), reads them over UDPv4 only
+(``FASTDDS_BUILTIN_TRANSPORTS``), or reads 9 other topics (matched to nothing of the writer's).
+Each case REPEATS times, alternating.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import _common as common
+
+from omniguide_cli import orchestrate
+
+STOPS = 40
+STOP_S = 0.15
+REPEATS = 2
+PUBLISH_S = 12.0
+DISCOVERY_S = 3.0
+# case -> (the stopped reader's FASTDDS_BUILTIN_TRANSPORTS or None: the defaults, its topics' prefix)
+CASES = {"matched, default transports": (None, "stopped_reader_"), "matched, UDPv4 only": ("UDPv4", "stopped_reader_"),
+         "unmatched (other topics)": (None, "other_topic_")}
+
+PUBLISHER = """
+import json, sys, time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from sensor_msgs.msg import JointState
+rclpy.init(); node = rclpy.create_node("stopped_reader_writer")
+qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+pubs = [node.create_publisher(JointState, f"stopped_reader_{i}", qos) for i in range(9)]
+time.sleep(float(sys.argv[2]))
+worst, periods, began = 0.0, 0, time.monotonic()
+while time.monotonic() - began < float(sys.argv[1]):
+    msg = JointState(name=["a", "b", "c", "d"], position=[float(periods)] * 4)
+    t0 = time.perf_counter()
+    for pub in pubs:
+        pub.publish(msg)
+    worst = max(worst, time.perf_counter() - t0)
+    periods += 1
+    time.sleep(0.002)
+print(json.dumps({"periods": periods, "worst_publish_ms": round(worst * 1e3, 2)}), flush=True)
+rclpy.shutdown()
+"""
+
+SUBSCRIBER = """
+import json, sys, time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from sensor_msgs.msg import JointState
+rclpy.init(); node = rclpy.create_node("stopped_reader_" + sys.argv[1])
+qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+state = {"last": None, "gap": 0.0, "count": 0}
+def on_message(msg):
+    now = time.monotonic()
+    if state["last"] is not None:
+        state["gap"] = max(state["gap"], now - state["last"])
+    state["last"] = now
+    state["count"] += 1
+subs = [node.create_subscription(JointState, f"{sys.argv[3]}{i}", on_message, qos) for i in range(9)]
+end = time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+print(json.dumps({"messages": state["count"], "longest_gap_ms": round(state["gap"] * 1e3, 1)}), flush=True)
+rclpy.shutdown()
+"""
+
+
+def one_run(env: dict[str, str], transports: str | None, prefix: str, rng: random.Random) -> dict:
+    stopped_env = dict(env)
+    if transports is None:
+        stopped_env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
+    else:
+        stopped_env["FASTDDS_BUILTIN_TRANSPORTS"] = transports
+    listen_s = str(PUBLISH_S + DISCOVERY_S + 6.0)
+
+    def start(code: str, args: list[str], process_env: dict[str, str]) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", code, *args], env=process_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+
+    live = start(SUBSCRIBER, ["live", listen_s, "stopped_reader_"], env)
+    stopped = start(SUBSCRIBER, ["stopped", listen_s, prefix], stopped_env)
+    time.sleep(2.0)
+    writer = start(PUBLISHER, [str(PUBLISH_S), str(DISCOVERY_S)], env)
+    time.sleep(DISCOVERY_S + 1.0)
+    for _ in range(STOPS):
+        os.kill(stopped.pid, signal.SIGSTOP)
+        time.sleep(STOP_S)
+        os.kill(stopped.pid, signal.SIGCONT)
+        time.sleep(rng.uniform(0.01, 0.09))
+    results = {}
+    for name, process in (("writer", writer), ("live_reader", live), ("stopped_reader", stopped)):
+        out, _ = process.communicate(timeout=60)
+        results[name] = json.loads(out.strip().splitlines()[-1])
+    return results
+
+
+def main() -> None:
+    args = common.arguments(__doc__.splitlines()[0])
+    began, started = time.monotonic(), common.now_iso()
+    env, _lock = orchestrate.private_ros_env()
+    rng = random.Random(1)
+    repeats = 1 if args.quick else REPEATS
+    runs: dict[str, list[dict]] = {case: [] for case in CASES}
+    for _ in range(repeats):
+        for case, (transports, prefix) in CASES.items():
+            runs[case].append(one_run(env, transports, prefix, rng))
+    results = {"stops": STOPS, "stop_s": STOP_S, "publish_s": PUBLISH_S, "topics": 9, "runs": runs,
+               "worst": {case: {"writer_publish_ms": max(r["writer"]["worst_publish_ms"] for r in rs),
+                                "live_reader_gap_ms": max(r["live_reader"]["longest_gap_ms"] for r in rs)}
+                         for case, rs in runs.items()}}
+    summary = "; ".join(f"stopped process {case}: writer's longest 9 publishes {w['writer_publish_ms']} ms, "
+                        f"the other reader's longest gap {w['live_reader_gap_ms']} ms"
+                        for case, w in results["worst"].items())
+    common.finish("stopped_reader", args, began, started, results, summary)
+
+
+def render(document: dict) -> str:
+    r = document["results"]
+    rows = []
+    for case, rs in r["runs"].items():
+        for i, run in enumerate(rs, 1):
+            rows.append([case, i, run["writer"]["periods"], run["writer"]["worst_publish_ms"],
+                         run["live_reader"]["longest_gap_ms"], run["live_reader"]["messages"],
+                         run["stopped_reader"]["messages"]])
+    return "\n".join([
+        f"A writer of {r['topics']} reliable topics (~2.5 ms a period, {r['publish_s']:g} s) and two subscriber "
+        f"processes; one is SIGSTOPped {r['stops']} times for {r['stop_s'] * 1e3:g} ms (the case names what it reads "
+        "and how); the writer and the other reader keep Fast DDS's defaults.", "",
+        common.table(["stopped process", "run", "periods written", "writer's longest 9 publishes [ms]",
+                      "other reader's longest gap [ms]", "other reader's messages", "stopped reader's messages"], rows),
+        "",
+        "Where the stopped process reads the writer's topics, at least one of a run's stops held up the writer's "
+        "publish, and with it the other reader, for the whole stop, on either transport (most stops do not: the "
+        "table gives the worst of each run); one that reads other topics never did. A SIGSTOPped recorder can therefore stall the loop it records "
+        "without the simulator's recorder hold (test/test_lossless_recording.py, stopped).",
+    ])
+
+
+def behind(document: dict) -> list[str]:
+    items = []
+    for case, worst in document["results"]["worst"].items():
+        if case.startswith("matched") and worst["live_reader_gap_ms"] > 0.5 * STOP_S * 1e3:
+            items.append(f"a stopped reader ({case}) held a writer and its other reader up "
+                         f"{worst['live_reader_gap_ms']} ms (the loop, when the recorder is stopped)")
+    return items
+
+
+if __name__ == "__main__":
+    main()
