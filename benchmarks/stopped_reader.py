@@ -6,9 +6,14 @@ reliable topics (KEEP_LAST 1000, JointState) every ~2.5 ms; two subscriber proce
 beside it, one of which is SIGSTOPped STOPS times for STOP_S each (SIGCONT between, a random
 10-90 ms). Measured: the publisher's longest call of its 9 publishes, and the longest gap between
 two messages at the subscriber that was never stopped. Cases: the stopped process reads the 9
-topics on Fast DDS's default transports (shared memory and UDPv4), reads them over UDPv4 only
-(``FASTDDS_BUILTIN_TRANSPORTS``), or reads 9 other topics (matched to nothing of the writer's).
-Each case REPEATS times, alternating.
+topics as every process of a one-host run does (localhost discovery: rmw_fastrtps then uses
+shared memory and UDP, and ignores ``FASTDDS_BUILTIN_TRANSPORTS``), reads them over UDPv4 only
+(the environment of a run across hosts, ``omniguide_cli.hosts.NETWORK_DDS_ENV``: subnet
+discovery, ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``; it creates no shared-memory segment), reads them
+over UDP on 127.0.0.1 only (a Fast DDS XML profile, UDP_LOCALHOST_PROFILE, with
+``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT`` so that rmw_fastrtps leaves the transports to
+it: a candidate for the recorder of a one-host run), or reads 9 other topics (matched to nothing
+of the writer's). Each case REPEATS times, alternating.
 """
 from __future__ import annotations
 
@@ -18,20 +23,39 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import _common as common
 
 from omniguide_cli import orchestrate
+from omniguide_cli.hosts import NETWORK_DDS_ENV
 
 STOPS = 40
 STOP_S = 0.15
 REPEATS = 2
 PUBLISH_S = 12.0
 DISCOVERY_S = 3.0
-# case -> (the stopped reader's FASTDDS_BUILTIN_TRANSPORTS or None: the defaults, its topics' prefix)
-CASES = {"matched, default transports": (None, "stopped_reader_"), "matched, UDPv4 only": ("UDPv4", "stopped_reader_"),
-         "unmatched (other topics)": (None, "other_topic_")}
+UDP_LOCALHOST_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles>
+  <transport_descriptors><transport_descriptor>
+    <transport_id>localhost_udp</transport_id><type>UDPv4</type>
+    <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+  </transport_descriptor></transport_descriptors>
+  <participant profile_name="udp_localhost" is_default_profile="true"><rtps>
+    <userTransports><transport_id>localhost_udp</transport_id></userTransports>
+    <useBuiltinTransports>false</useBuiltinTransports>
+  </rtps></participant>
+</profiles></dds>
+"""
+# case -> (the stopped reader's environment on top of the run's, its topics' prefix); "PROFILE"
+# stands for the path of UDP_LOCALHOST_PROFILE written out
+CASES = {"matched, shared memory (one host)": ({}, "stopped_reader_"),
+         "matched, UDPv4 only (across hosts)": (dict(NETWORK_DDS_ENV), "stopped_reader_"),
+         "matched, UDP on 127.0.0.1 (XML profile)": ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
+                                                     "FASTRTPS_DEFAULT_PROFILES_FILE": "PROFILE"}, "stopped_reader_"),
+         "unmatched (other topics)": ({}, "other_topic_")}
 
 PUBLISHER = """
 import json, sys, time, rclpy
@@ -76,12 +100,8 @@ rclpy.shutdown()
 """
 
 
-def one_run(env: dict[str, str], transports: str | None, prefix: str, rng: random.Random) -> dict:
-    stopped_env = dict(env)
-    if transports is None:
-        stopped_env.pop("FASTDDS_BUILTIN_TRANSPORTS", None)
-    else:
-        stopped_env["FASTDDS_BUILTIN_TRANSPORTS"] = transports
+def one_run(env: dict[str, str], extra_env: dict[str, str], prefix: str, rng: random.Random) -> dict:
+    stopped_env = {**env, **extra_env}
     listen_s = str(PUBLISH_S + DISCOVERY_S + 6.0)
 
     def start(code: str, args: list[str], process_env: dict[str, str]) -> subprocess.Popen:
@@ -109,12 +129,15 @@ def main() -> None:
     args = common.arguments(__doc__.splitlines()[0])
     began, started = time.monotonic(), common.now_iso()
     env, _lock = orchestrate.private_ros_env()
+    profile = Path(tempfile.mkdtemp(prefix="stopped_reader_")) / "udp_localhost.xml"
+    profile.write_text(UDP_LOCALHOST_PROFILE)
     rng = random.Random(1)
     repeats = 1 if args.quick else REPEATS
     runs: dict[str, list[dict]] = {case: [] for case in CASES}
     for _ in range(repeats):
-        for case, (transports, prefix) in CASES.items():
-            runs[case].append(one_run(env, transports, prefix, rng))
+        for case, (extra_env, prefix) in CASES.items():
+            extra = {k: (str(profile) if v == "PROFILE" else v) for k, v in extra_env.items()}
+            runs[case].append(one_run(env, extra, prefix, rng))
     results = {"stops": STOPS, "stop_s": STOP_S, "publish_s": PUBLISH_S, "topics": 9, "runs": runs,
                "worst": {case: {"writer_publish_ms": max(r["writer"]["worst_publish_ms"] for r in rs),
                                 "live_reader_gap_ms": max(r["live_reader"]["longest_gap_ms"] for r in rs)}
@@ -140,17 +163,18 @@ def render(document: dict) -> str:
         common.table(["stopped process", "run", "periods written", "writer's longest 9 publishes [ms]",
                       "other reader's longest gap [ms]", "other reader's messages", "stopped reader's messages"], rows),
         "",
-        "Where the stopped process reads the writer's topics, at least one of a run's stops held up the writer's "
-        "publish, and with it the other reader, for the whole stop, on either transport (most stops do not: the "
-        "table gives the worst of each run); one that reads other topics never did. A SIGSTOPped recorder can therefore stall the loop it records "
-        "without the simulator's recorder hold (test/test_lossless_recording.py, stopped).",
+        "Where the stopped process reads the writer's topics over shared memory, at least one of a run's stops "
+        "held up the writer's publish, and with it the other reader, for the whole stop (most stops do not: the "
+        "table gives the worst of each run); read over UDP only (subnet or 127.0.0.1), or other topics, it did not. A SIGSTOPped "
+        "recorder (a one-host run's: shared memory) can therefore stall the loop it records without the "
+        "simulator's recorder hold (test/test_lossless_recording.py, stopped).",
     ])
 
 
 def behind(document: dict) -> list[str]:
     items = []
     for case, worst in document["results"]["worst"].items():
-        if case.startswith("matched") and worst["live_reader_gap_ms"] > 0.5 * STOP_S * 1e3:
+        if case.startswith("matched, shared") and worst["live_reader_gap_ms"] > 0.5 * STOP_S * 1e3:
             items.append(f"a stopped reader ({case}) held a writer and its other reader up "
                          f"{worst['live_reader_gap_ms']} ms (the loop, when the recorder is stopped)")
     return items
