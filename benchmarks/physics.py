@@ -111,7 +111,7 @@ def main() -> None:
                "pybullet_step": time_pybullet(seconds, read_state=False),
                "pybullet_step_and_publish_reads": time_pybullet(seconds, read_state=True),
                "core_rk4_step": time_rk4(min(seconds, 5.0)),
-               "control_period_cpu": time_control_periods(100 if args.quick else 400)}
+               "control_period_cpu": time_control_periods(40 if args.quick else 100)}
     plain = results["pybullet_step"]
     summary = (f"PyBulletPlant {plain['steps_per_s']:.0f} steps/s = real-time factor {plain['real_time_factor_at_1khz']:.1f} "
                f"at 1 kHz over the wall time, {plain['real_time_factor_at_median_step']:.1f} at the median step "
