@@ -49,13 +49,16 @@ UDP_LOCALHOST_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
   </rtps></participant>
 </profiles></dds>
 """
-# case -> (the stopped reader's environment on top of the run's, its topics' prefix); "PROFILE"
-# stands for the path of UDP_LOCALHOST_PROFILE written out
-CASES = {"matched, shared memory (one host)": ({}, "stopped_reader_"),
-         "matched, UDPv4 only (across hosts)": (dict(NETWORK_DDS_ENV), "stopped_reader_"),
-         "matched, UDP on 127.0.0.1 (XML profile)": ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
-                                                     "FASTRTPS_DEFAULT_PROFILES_FILE": "PROFILE"}, "stopped_reader_"),
-         "unmatched (other topics)": ({}, "other_topic_")}
+def cases(profile: Path) -> dict[str, tuple[dict[str, str], str]]:
+    """case -> (the stopped reader's environment on top of the run's, its topics' prefix);
+    ``profile``: where UDP_LOCALHOST_PROFILE is written."""
+    return {"matched, shared memory (one host)": ({}, "stopped_reader_"),
+            "matched, UDPv4 only (across hosts)": (dict(NETWORK_DDS_ENV), "stopped_reader_"),
+            "matched, UDP on 127.0.0.1 (XML profile)": ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
+                                                        "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)},
+                                                       "stopped_reader_"),
+            "unmatched (other topics)": ({}, "other_topic_")}
+
 
 PUBLISHER = """
 import json, sys, time, rclpy
@@ -133,11 +136,11 @@ def main() -> None:
     profile.write_text(UDP_LOCALHOST_PROFILE)
     rng = random.Random(1)
     repeats = 1 if args.quick else REPEATS
-    runs: dict[str, list[dict]] = {case: [] for case in CASES}
+    planned = cases(profile)
+    runs: dict[str, list[dict]] = {case: [] for case in planned}
     for _ in range(repeats):
-        for case, (extra_env, prefix) in CASES.items():
-            extra = {k: (str(profile) if v == "PROFILE" else v) for k, v in extra_env.items()}
-            runs[case].append(one_run(env, extra, prefix, rng))
+        for case, (extra_env, prefix) in planned.items():
+            runs[case].append(one_run(env, extra_env, prefix, rng))
     results = {"stops": STOPS, "stop_s": STOP_S, "publish_s": PUBLISH_S, "topics": 9, "runs": runs,
                "worst": {case: {"writer_publish_ms": max(r["writer"]["worst_publish_ms"] for r in rs),
                                 "live_reader_gap_ms": max(r["live_reader"]["longest_gap_ms"] for r in rs)}

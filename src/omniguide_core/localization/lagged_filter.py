@@ -19,7 +19,7 @@ from omniguide_core.localization.ekf import PoseFilter
 from omniguide_core.localization.ekf_config import PoseFilterConfig
 from omniguide_core.localization.reading_schedule import _TIME_EPS
 from omniguide_core.localization.validation import LocalizationError
-from omniguide_core.platform.kinematics import wheel_matrix_body_pinv, wrap_angle
+from omniguide_core.platform.kinematics import body_wheel_matrices, wrap_angle
 from omniguide_core.platform.params import RobotParams
 
 # --------------------------------------------------------------------------------------------
@@ -238,5 +238,5 @@ def wheel_speed_sigma(omega, config: PoseFilterConfig) -> np.ndarray:
 
 def body_twist_covariance(omega, params: RobotParams, config: PoseFilterConfig) -> np.ndarray:
     """Covariance of the body twist r Q# omega (3x3) for independent wheel-speed errors."""
-    J = params.wheel_radius * wheel_matrix_body_pinv(params.arrangement_angle, params.base_radius)
+    J = params.wheel_radius * body_wheel_matrices(params.arrangement_angle, params.base_radius)[1]
     return (J * wheel_speed_sigma(omega, config) ** 2) @ J.T
