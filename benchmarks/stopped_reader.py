@@ -10,9 +10,9 @@ topics as every process of a one-host run does (localhost discovery: rmw_fastrtp
 shared memory and UDP, and ignores ``FASTDDS_BUILTIN_TRANSPORTS``), reads them over UDPv4 only
 (the environment of a run across hosts, ``omniguide_cli.hosts.NETWORK_DDS_ENV``: subnet
 discovery, ``FASTDDS_BUILTIN_TRANSPORTS=UDPv4``; it creates no shared-memory segment), reads them
-over UDP on 127.0.0.1 only (a Fast DDS XML profile, UDP_LOCALHOST_PROFILE, with
+over UDP on 127.0.0.1 only (the Fast DDS XML profile ``bag record`` takes on one host, dds.UDP_LOOPBACK_PROFILE, with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT`` so that rmw_fastrtps leaves the transports to
-it: a candidate for the recorder of a one-host run), or reads 9 other topics (matched to nothing
+it: what ``bag record`` does on one host), or reads 9 other topics (matched to nothing
 of the writer's). Each case REPEATS times, alternating.
 """
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import _common as common
 
-from omniguide_cli import orchestrate
+from omniguide_cli import dds, orchestrate
 from omniguide_cli.hosts import NETWORK_DDS_ENV
 
 STOPS = 40
@@ -37,26 +37,15 @@ STOP_S = 0.15
 REPEATS = 2
 PUBLISH_S = 12.0
 DISCOVERY_S = 3.0
-UDP_LOCALHOST_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles>
-  <transport_descriptors><transport_descriptor>
-    <transport_id>localhost_udp</transport_id><type>UDPv4</type>
-    <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
-  </transport_descriptor></transport_descriptors>
-  <participant profile_name="udp_localhost" is_default_profile="true"><rtps>
-    <userTransports><transport_id>localhost_udp</transport_id></userTransports>
-    <useBuiltinTransports>false</useBuiltinTransports>
-  </rtps></participant>
-</profiles></dds>
-"""
+
+
 def cases(profile: Path) -> dict[str, tuple[dict[str, str], str]]:
     """case -> (the stopped reader's environment on top of the run's, its topics' prefix);
-    ``profile``: where UDP_LOCALHOST_PROFILE is written."""
+    ``profile``: where dds.UDP_LOOPBACK_PROFILE is written."""
     return {"matched, shared memory (one host)": ({}, "stopped_reader_"),
             "matched, UDPv4 only (across hosts)": (dict(NETWORK_DDS_ENV), "stopped_reader_"),
-            "matched, UDP on 127.0.0.1 (XML profile)": ({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
-                                                        "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)},
-                                                       "stopped_reader_"),
+            "matched, UDP on 127.0.0.1 (XML profile)": (dds.udp_loopback_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"},
+                                                                              profile), "stopped_reader_"),
             "unmatched (other topics)": ({}, "other_topic_")}
 
 
@@ -133,7 +122,7 @@ def main() -> None:
     began, started = time.monotonic(), common.now_iso()
     env, _lock = orchestrate.private_ros_env()
     profile = Path(tempfile.mkdtemp(prefix="stopped_reader_")) / "udp_localhost.xml"
-    profile.write_text(UDP_LOCALHOST_PROFILE)
+    profile.write_text(dds.UDP_LOOPBACK_PROFILE)
     rng = random.Random(1)
     repeats = 1 if args.quick else REPEATS
     planned = cases(profile)
@@ -169,8 +158,9 @@ def render(document: dict) -> str:
         "Where the stopped process reads the writer's topics over shared memory, at least one of a run's stops "
         "held up the writer's publish, and with it the other reader, for the whole stop (most stops do not: the "
         "table gives the worst of each run); read over UDP only (subnet or 127.0.0.1), or other topics, it did not. A SIGSTOPped "
-        "recorder (a one-host run's: shared memory) can therefore stall the loop it records without the "
-        "simulator's recorder hold (test/test_lossless_recording.py, stopped).",
+        "recorder on shared memory can therefore stall the loop it records without the simulator's recorder "
+        "hold (test/test_lossless_recording.py, stopped), which is why `bag record` reads over UDP on 127.0.0.1 "
+        "on one host (omniguide_cli.dds).",
     ])
 
 

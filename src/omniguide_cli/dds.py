@@ -1,4 +1,5 @@
-"""DDS domain ids claimed with lock files, so two graphs or test runs on one machine never share one.
+"""DDS plumbing: domain ids claimed with lock files, so two graphs or test runs on one machine never
+share one; and the recorder's transport on one host.
 
 An id is held while the open lock file lives (the kernel drops the lock when the process dies,
 so a crashed run frees its id). Ids 1..100 keep Fast DDS's port arithmetic clear of Linux's
@@ -6,8 +7,11 @@ ephemeral port range.
 """
 from __future__ import annotations
 
+import atexit
 import fcntl
+import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import IO
 
@@ -29,3 +33,56 @@ def claim_domain_id(seed: int, ids: range = DOMAIN_IDS) -> tuple[int, IO]:
             continue
         return domain, fh
     raise RuntimeError(f"every DDS domain id {ids.start}..{ids.stop - 1} is held by another process")
+
+
+# ------------------------------------------------------------------------------------------
+# The recorder's transport on one host.
+#
+# A reader process that stops inside Fast DDS's shared-memory transport (SIGSTOP, a stalled disk,
+# a debugger) can hold every writer that pushes to it, and with them the loop it records, for the
+# whole stop; over UDP a stopped reader only misses datagrams, which the reliable protocol sends
+# again from the writers' histories (benchmarks/stopped_reader.py measures both). Under LOCALHOST
+# discovery rmw_fastrtps sets shared memory + UDP itself and ignores FASTDDS_BUILTIN_TRANSPORTS
+# and the transports of an XML profile, so the reader leaves that range for Fast DDS's default
+# one and takes UDP on 127.0.0.1 only from the profile: the writers stay shared-memory among
+# themselves and still discover it, and nothing leaves the host.
+UDP_LOOPBACK_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"><profiles>
+  <transport_descriptors><transport_descriptor>
+    <transport_id>loopback_udp</transport_id><type>UDPv4</type>
+    <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+  </transport_descriptor></transport_descriptors>
+  <participant profile_name="loopback_udp" is_default_profile="true"><rtps>
+    <userTransports><transport_id>loopback_udp</transport_id></userTransports>
+    <useBuiltinTransports>false</useBuiltinTransports>
+  </rtps></participant>
+</profiles></dds>
+"""
+# Any of these set means the user chose the transports (or another middleware): left alone.
+USER_TRANSPORT_KEYS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                       "FASTDDS_BUILTIN_TRANSPORTS", "ROS_STATIC_PEERS")
+
+
+def udp_loopback_env(env: Mapping[str, str], profile: Path) -> dict[str, str]:
+    """The variables that put a one-host reader of ``env`` on UDP over 127.0.0.1 (``profile``:
+    where UDP_LOOPBACK_PROFILE is written), or none: across hosts (any discovery range but
+    LOCALHOST), on another rmw, or when the user set Fast DDS's transports or peers."""
+    if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        return {}
+    if env.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return {}
+    if any(env.get(key) for key in USER_TRANSPORT_KEYS):
+        return {}
+    return {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)}
+
+
+def read_over_udp_loopback() -> dict[str, str]:
+    """Puts this process's next DDS participant on UDP over 127.0.0.1 when udp_loopback_env says
+    so (call before rclpy.init); returns what it set. The profile file lives as long as the process."""
+    profile = Path(tempfile.gettempdir()) / f"omniguide-udp-loopback-{os.getpid()}.xml"
+    changes = udp_loopback_env(os.environ, profile)
+    if changes:
+        profile.write_text(UDP_LOOPBACK_PROFILE)
+        atexit.register(profile.unlink, missing_ok=True)
+        os.environ.update(changes)
+    return changes

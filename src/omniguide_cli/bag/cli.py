@@ -30,6 +30,11 @@ def _cmd_record(args: argparse.Namespace, extra: list[str]) -> int:
         raise BagError("bag record: give either -a/--all or a list of topics")
     exclude = re.compile(args.exclude).search if args.exclude else None
     out = Path(args.output or _default_bag_name())
+    if not args.shared_memory:
+        from ..dds import read_over_udp_loopback
+        if read_over_udp_loopback():    # before rclpy.init: the participant reads it then
+            print("[bag record] one host: reading over UDP on 127.0.0.1 (--shared-memory: the default transports)",
+                  file=sys.stderr, flush=True)
     from ..supervisor import namespace_ros_args
     ros_args = namespace_ros_args(args.namespace)
     with stop_on_signals() as stop, cli_node(args.node_name, use_sim_time=args.use_sim_time,
@@ -141,6 +146,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "go there and it paces on NS/clock (what it records is what -a/-e or the topics say)")
     p.add_argument("--exact-node-name", action="store_true",
                    help="use --node-name as it is (default: with the pid appended)")
+    p.add_argument("--shared-memory", action="store_true",
+                   help="under localhost discovery, read on rmw_fastrtps's shared memory as the nodes do "
+                        "(default: UDP on 127.0.0.1, so a stopped recorder cannot hold its writers up)")
     p.set_defaults(func=_cmd_record)
 
     p = verbs.add_parser("info", help="topics, types, counts and time span of a bag")
