@@ -45,15 +45,12 @@ def test_the_profile_takes_udp_on_127_0_0_1_only_and_no_builtin_transport():
     assert participant.findtext(".//d:useBuiltinTransports", namespaces=ns) == "false"
 
 
-def test_read_over_udp_loopback_sets_this_process_and_writes_the_profile(monkeypatch):
-    for key in (*dds.USER_TRANSPORT_KEYS, "RMW_IMPLEMENTATION"):
-        monkeypatch.delenv(key, raising=False)
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    changes = dds.read_over_udp_loopback()
-    profile = Path(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"])
-    try:
-        assert changes["ROS_AUTOMATIC_DISCOVERY_RANGE"] == os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
-        assert profile.read_text() == dds.UDP_LOOPBACK_PROFILE
-        assert dds.read_over_udp_loopback() == {}       # a second call: the user's (its own) profile stands
-    finally:
-        profile.unlink()
+def test_read_over_udp_loopback_updates_the_environment_and_writes_the_profile(tmp_path):
+    # A copy, not os.environ: the change would reach every later test's subprocesses.
+    environ = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": "7"}
+    changes = dds.read_over_udp_loopback(environ, tmp_path)
+    profile = Path(environ["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert changes["ROS_AUTOMATIC_DISCOVERY_RANGE"] == environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert profile.parent == tmp_path and profile.read_text() == dds.UDP_LOOPBACK_PROFILE
+    assert dds.read_over_udp_loopback(environ, tmp_path) == {}      # a second call: that profile stands
+    assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ

@@ -11,7 +11,7 @@ import atexit
 import fcntl
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, MutableMapping
 from pathlib import Path
 from typing import IO
 
@@ -76,13 +76,15 @@ def udp_loopback_env(env: Mapping[str, str], profile: Path) -> dict[str, str]:
     return {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT", "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)}
 
 
-def read_over_udp_loopback() -> dict[str, str]:
+def read_over_udp_loopback(environ: MutableMapping[str, str] = os.environ,
+                           profile_dir: Path = Path(tempfile.gettempdir())) -> dict[str, str]:
     """Puts this process's next DDS participant on UDP over 127.0.0.1 when udp_loopback_env says
-    so (call before rclpy.init); returns what it set. The profile file lives as long as the process."""
-    profile = Path(tempfile.gettempdir()) / f"omniguide-udp-loopback-{os.getpid()}.xml"
-    changes = udp_loopback_env(os.environ, profile)
+    so (call before rclpy.init): writes the profile into ``profile_dir``, updates ``environ`` and
+    returns what it set. The profile file lives as long as the process."""
+    profile = profile_dir / f"omniguide-udp-loopback-{os.getpid()}.xml"
+    changes = udp_loopback_env(environ, profile)
     if changes:
         profile.write_text(UDP_LOOPBACK_PROFILE)
         atexit.register(profile.unlink, missing_ok=True)
-        os.environ.update(changes)
+        environ.update(changes)
     return changes
