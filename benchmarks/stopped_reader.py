@@ -14,6 +14,11 @@ over UDP on 127.0.0.1 only (the Fast DDS XML profile ``bag record`` takes on one
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT`` so that rmw_fastrtps leaves the transports to
 it: what ``bag record`` does on one host), or reads 9 other topics (matched to nothing
 of the writer's). Each case REPEATS times, alternating.
+
+Killed readers (why test_graph_faults g's bridge watchdog once tripped 3 s late after the
+controller's SIGKILL): the same writer and live reader beside BUSY_LOOPS busy loops; a third
+subscriber of the 9 topics is started, SIGKILLed 1.5-2.5 s later, and started again, for the whole
+publish; the case names the killed process's transport (shared memory, or UDP on 127.0.0.1).
 """
 from __future__ import annotations
 
@@ -33,6 +38,9 @@ from omniguide_cli import dds, orchestrate
 from omniguide_cli.hosts import NETWORK_DDS_ENV
 
 STOPS = 40
+KILLED_PUBLISH_S = 30.0
+KILLED_STALL_MS = 500.0     # behind(): a stall that long trips the bridge's 100 ms watchdog many times over
+BUSY_LOOPS = 2
 STOP_S = 0.15
 REPEATS = 2
 PUBLISH_S = 12.0
@@ -117,6 +125,37 @@ def one_run(env: dict[str, str], extra_env: dict[str, str], prefix: str, rng: ra
     return results
 
 
+def killed_run(env: dict[str, str], extra_env: dict[str, str], rng: random.Random) -> dict:
+    """A reader of the 9 topics SIGKILLed again and again beside BUSY_LOOPS busy loops."""
+    def start(code: str, args: list[str], process_env: dict[str, str]) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", code, *args], env=process_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, text=True)
+
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(BUSY_LOOPS)]
+    try:
+        live = start(SUBSCRIBER, ["live", str(KILLED_PUBLISH_S + 10.0), "stopped_reader_"], env)
+        time.sleep(2.0)
+        writer = start(PUBLISHER, [str(KILLED_PUBLISH_S), str(DISCOVERY_S)], env)
+        time.sleep(DISCOVERY_S + 1.0)
+        kills, end = 0, time.monotonic() + KILLED_PUBLISH_S - DISCOVERY_S - 3.0
+        while time.monotonic() < end:
+            victim = start(SUBSCRIBER, ["killed", "60", "stopped_reader_"], {**env, **extra_env})
+            time.sleep(rng.uniform(1.5, 2.5))
+            victim.kill()
+            victim.wait()
+            kills += 1
+            time.sleep(0.3)
+        results = {"kills": kills}
+        for name, process in (("writer", writer), ("live_reader", live)):
+            out, _ = process.communicate(timeout=90)
+            results[name] = json.loads(out.strip().splitlines()[-1])
+        return results
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
+
+
 def main() -> None:
     args = common.arguments(__doc__.splitlines()[0])
     began, started = time.monotonic(), common.now_iso()
@@ -130,7 +169,14 @@ def main() -> None:
     for _ in range(repeats):
         for case, (extra_env, prefix) in planned.items():
             runs[case].append(one_run(env, extra_env, prefix, rng))
+    killed_cases = {"killed, shared memory (one host)": {},
+                    "killed, UDP on 127.0.0.1 (XML profile)": planned["matched, UDP on 127.0.0.1 (XML profile)"][0]}
+    killed: dict[str, list[dict]] = {case: [] for case in killed_cases}
+    for _ in range(repeats):
+        for case, extra_env in killed_cases.items():
+            killed[case].append(killed_run(env, extra_env, rng))
     results = {"stops": STOPS, "stop_s": STOP_S, "publish_s": PUBLISH_S, "topics": 9, "runs": runs,
+               "killed": killed, "killed_publish_s": KILLED_PUBLISH_S, "busy_loops": BUSY_LOOPS,
                "worst": {case: {"writer_publish_ms": max(r["writer"]["worst_publish_ms"] for r in rs),
                                 "live_reader_gap_ms": max(r["live_reader"]["longest_gap_ms"] for r in rs)}
                          for case, rs in runs.items()}}
@@ -161,7 +207,21 @@ def render(document: dict) -> str:
         "recorder on shared memory can therefore stall the loop it records without the simulator's recorder "
         "hold (test/test_lossless_recording.py, stopped), which is why `bag record` reads over UDP on 127.0.0.1 "
         "on one host (omniguide_cli.dds).",
+        *_render_killed(r),
     ])
+
+
+def _render_killed(r: dict) -> list[str]:
+    if not r.get("killed"):
+        return []
+    rows = [[case, i, run["kills"], run["writer"]["periods"], run["writer"]["worst_publish_ms"],
+             run["live_reader"]["longest_gap_ms"]]
+            for case, rs in r["killed"].items() for i, run in enumerate(rs, 1)]
+    return ["", f"Killed readers, beside {r['busy_loops']} busy loops: the same writer and live reader for "
+            f"{r['killed_publish_s']:g} s while a third reader of the 9 topics is started and SIGKILLed 1.5-2.5 s "
+            "later, again and again (the case names its transport).", "",
+            common.table(["killed process", "run", "kills", "periods written", "writer's longest 9 publishes [ms]",
+                          "other reader's longest gap [ms]"], rows)]
 
 
 def behind(document: dict) -> list[str]:
@@ -170,6 +230,11 @@ def behind(document: dict) -> list[str]:
         if case.startswith("matched, shared") and worst["live_reader_gap_ms"] > 0.5 * STOP_S * 1e3:
             items.append(f"a stopped reader ({case}) held a writer and its other reader up "
                          f"{worst['live_reader_gap_ms']} ms (the loop, when the recorder is stopped)")
+    for case, rs in document["results"].get("killed", {}).items():
+        gap = max(r["live_reader"]["longest_gap_ms"] for r in rs)
+        if gap > KILLED_STALL_MS:
+            items.append(f"a SIGKILLed reader ({case}) held a writer and its other reader up {gap} ms "
+                         "(a killed node stalls the nodes it reads from)")
     return items
 
 
