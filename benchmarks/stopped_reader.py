@@ -52,9 +52,13 @@ def cases(profile: Path) -> dict[str, tuple[dict[str, str], str]]:
     ``profile``: where dds.UDP_LOOPBACK_PROFILE is written."""
     return {"matched, shared memory (one host)": ({}, "stopped_reader_"),
             "matched, UDPv4 only (across hosts)": (dict(NETWORK_DDS_ENV), "stopped_reader_"),
-            "matched, UDP on 127.0.0.1 (XML profile)": (dds.udp_loopback_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"},
-                                                                              profile), "stopped_reader_"),
+            "matched, UDP on 127.0.0.1 (XML profile)": (udp_loopback(profile), "stopped_reader_"),
             "unmatched (other topics)": ({}, "other_topic_")}
+
+
+def udp_loopback(profile: Path) -> dict[str, str]:
+    """What ``bag record`` sets on one host (dds.udp_loopback_env), ``profile`` its XML file."""
+    return dds.udp_loopback_env({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}, profile)
 
 
 PUBLISHER = """
@@ -100,13 +104,15 @@ rclpy.shutdown()
 """
 
 
+def start(code: str, args: list[str], process_env: dict[str, str]) -> subprocess.Popen:
+    """One of the benchmark's rclpy scripts (PUBLISHER, SUBSCRIBER) as a process of its own."""
+    return subprocess.Popen([sys.executable, "-c", code, *args], env=process_env, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+
+
 def one_run(env: dict[str, str], extra_env: dict[str, str], prefix: str, rng: random.Random) -> dict:
     stopped_env = {**env, **extra_env}
     listen_s = str(PUBLISH_S + DISCOVERY_S + 6.0)
-
-    def start(code: str, args: list[str], process_env: dict[str, str]) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-c", code, *args], env=process_env, stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
 
     live = start(SUBSCRIBER, ["live", listen_s, "stopped_reader_"], env)
     stopped = start(SUBSCRIBER, ["stopped", listen_s, prefix], stopped_env)
@@ -127,10 +133,6 @@ def one_run(env: dict[str, str], extra_env: dict[str, str], prefix: str, rng: ra
 
 def killed_run(env: dict[str, str], extra_env: dict[str, str], rng: random.Random) -> dict:
     """A reader of the 9 topics SIGKILLed again and again beside BUSY_LOOPS busy loops."""
-    def start(code: str, args: list[str], process_env: dict[str, str]) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-c", code, *args], env=process_env, stdout=subprocess.PIPE,
-                                stderr=subprocess.DEVNULL, text=True)
-
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(BUSY_LOOPS)]
     try:
         live = start(SUBSCRIBER, ["live", str(KILLED_PUBLISH_S + 10.0), "stopped_reader_"], env)
@@ -169,8 +171,7 @@ def main() -> None:
     for _ in range(repeats):
         for case, (extra_env, prefix) in planned.items():
             runs[case].append(one_run(env, extra_env, prefix, rng))
-    killed_cases = {"killed, shared memory (one host)": {},
-                    "killed, UDP on 127.0.0.1 (XML profile)": planned["matched, UDP on 127.0.0.1 (XML profile)"][0]}
+    killed_cases = {"killed, shared memory (one host)": {}, "killed, UDP on 127.0.0.1 (XML profile)": udp_loopback(profile)}
     killed: dict[str, list[dict]] = {case: [] for case in killed_cases}
     for _ in range(repeats):
         for case, extra_env in killed_cases.items():
