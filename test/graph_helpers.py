@@ -29,6 +29,7 @@ from typing import Any, Callable, Iterator
 import yaml
 
 from omniguide_cli import orchestrate, run_params
+from omniguide_cli.dds import NODE_PROFILE_NAME, TRANSPORT_ENV
 from omniguide_core.scenario.files import load_scenario
 from omniguide_core.scenario.schema import scenario_to_dict
 from omniguide_core.sopc.protocol import (
@@ -152,6 +153,27 @@ def config_params_file(path: Path, node: str, edits: dict[str, Any] | None = Non
     path.write_text(yaml.safe_dump({name: {"ros__parameters": values} for name, values in sections.items()},
                                    sort_keys=False))
     return path
+
+
+def sigkill_env(base: dict[str, str], domain: int) -> dict[str, str]:
+    """The environment of a graph whose test SIGKILLs one of its nodes: ``domain``, and the nodes on
+    UDP over 127.0.0.1 (dds.TRANSPORT_ENV). On shared memory, a node killed while it holds the mutex
+    of one of its ports holds every writer to that port 1 s a push (Fast DDS's boost lock timeout,
+    more likely the busier the machine: bench stopped_reader's killed cases). That is the
+    middleware's, not what these tests check: what the survivors do."""
+    return {**base, "ROS_DOMAIN_ID": str(domain), TRANSPORT_ENV: "udp"}
+
+
+def environ_of(pid: int) -> dict[str, str]:
+    """A running process's environment, from /proc."""
+    items = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(item.decode(errors="replace").split("=", 1) for item in items if b"=" in item)
+
+
+def assert_on_udp(nodes: "Nodes", name: str) -> None:
+    """``name`` was started on the UDP profile (sigkill_env)."""
+    profile = environ_of(nodes.process(name).pid).get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
+    assert profile.endswith(NODE_PROFILE_NAME), f"{name} is not on the UDP profile ({profile!r})"
 
 
 class Nodes:

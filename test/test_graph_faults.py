@@ -305,7 +305,9 @@ def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_wi
     assert params["bridge"]["watchdog_timeout_ms"] == 100
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="graph_test_kill_probe") as probe:
-        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        # On UDP (gh.sigkill_env): on shared memory, seen once in a suite run beside two busy
+        # loops, the dead controller's locked port held the bridge's first 0 V 3007 ms.
+        env = gh.sigkill_env(private_domain_env, domain)
         for topic, msg_type in (("/wheel_cmd", JointState), ("/sim/motor_voltage", JointState),
                                 ("/sim/ground_truth", Odometry)):
             probe.record(topic, msg_type)
@@ -319,6 +321,7 @@ def test_g_killed_controller_trips_the_watchdog_and_the_brakes_stop_the_robot_wi
             gh.start_loop(probe, ["simulator", "bridge", "controller"], subscribers=("/odom",),
                           nodes_timeout_s=NODE_START_TIMEOUT_S)
 
+            gh.assert_on_udp(nodes, "controller")
             gh.wait_for(lambda: gh.sim_time(probe) >= KILL_AT_SIM_S, 30.0, f"sim time {KILL_AT_SIM_S} s")
             killed_at = time.monotonic()
             os.kill(nodes.process("controller").pid, signal.SIGKILL)

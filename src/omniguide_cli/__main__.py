@@ -34,6 +34,7 @@ def _cmd_model_run(args: argparse.Namespace, extra: list[str]) -> int:
 def _cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
     out = Path(args.out)
     scenario = args.scenario
+    _apply_transport(args)
     from .orchestrate import graph_available, run_graph_scenario
     from .report import print_summary
     if graph_available():
@@ -48,6 +49,7 @@ def _cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
 
 
 def _cmd_scenario_run(args: argparse.Namespace, extra: list[str]) -> int:
+    _apply_transport(args)
     if args.robots is not None or args.robot or _fleet_scenario(args):
         return _run_fleet(args)
     from .orchestrate import run_graph_scenario
@@ -113,6 +115,21 @@ def _add_executor(parser: argparse.ArgumentParser) -> None:
                              "(rclpy.experimental.EventsExecutor); default: $OMNIGUIDE_EXECUTOR, else events")
 
 
+def _add_transport(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--transport", choices=("shm", "udp"), default=None,
+                        help="the nodes' DDS transport on one host: shm (rmw_fastrtps's shared memory) or udp "
+                             "(UDP on 127.0.0.1 only: a node killed mid-run cannot hold the others, README "
+                             "Reliability); default: $OMNIGUIDE_TRANSPORT, else shm")
+
+
+def _apply_transport(args: argparse.Namespace) -> None:
+    """--transport into the environment every graph of this process reads (dds.TRANSPORT_ENV)."""
+    from .dds import TRANSPORT_ENV, graph_transport
+    if getattr(args, "transport", None):
+        os.environ[TRANSPORT_ENV] = args.transport
+    graph_transport(os.environ)     # a bad $OMNIGUIDE_TRANSPORT is refused before anything starts
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="omniguide", description=__doc__)
     verbs = parser.add_subparsers(dest="verb", required=True)
@@ -126,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE")
     _add_restart_policy(p)
     _add_executor(p)
+    _add_transport(p)
     from .view import add_view_arguments
     add_view_arguments(p, flag=True)
     p.set_defaults(func=_cmd_demo)
@@ -150,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "or realtime (a wall timer steps the physics; the recorder counts what it loses)")
     _add_restart_policy(p)
     _add_executor(p)
+    _add_transport(p)
     add_view_arguments(p, flag=True)
     p.add_argument("--hosts", nargs="+", metavar="HOST[:NODE,...]",
                    help="run the nodes on emulated hosts (network namespaces; needs root): 'robot,infra' "

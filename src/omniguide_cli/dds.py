@@ -1,5 +1,5 @@
 """DDS plumbing: domain ids claimed with lock files, so two graphs or test runs on one machine never
-share one; and the recorder's transport on one host.
+share one; the recorder's transport on one host; and the graph's (OMNIGUIDE_TRANSPORT).
 
 An id is held while the open lock file lives (the kernel drops the lock when the process dies,
 so a crashed run frees its id). Ids 1..100 keep Fast DDS's port arithmetic clear of Linux's
@@ -87,4 +87,45 @@ def read_over_udp_loopback(environ: MutableMapping[str, str] = os.environ,
         profile.write_text(UDP_LOOPBACK_PROFILE)
         atexit.register(profile.unlink, missing_ok=True)
         environ.update(changes)
+    return changes
+
+
+# ------------------------------------------------------------------------------------------
+# The graph's transport on one host (OMNIGUIDE_TRANSPORT, ``--transport``).
+#
+# shm (the default): rmw_fastrtps's own LOCALHOST set, shared memory among the nodes. Fast DDS
+# builds boost.interprocess with BOOST_INTERPROCESS_TIMEOUT_WHEN_LOCKING_DURATION_MS = 1000: a
+# process killed while it holds the mutex of one of its shared-memory ports (a preempted reader
+# on a busy machine) leaves it locked, and every push of a writer to that port waits 1 s for it
+# before giving up, one wait per locked port and writer thread (the 1.0 / 2.0 / 3.0 s holds of
+# bench stopped_reader's killed cases). udp: every node on UDP over 127.0.0.1 (the recorder's
+# profile), with no state shared between processes for a dead one to leave locked. What it costs
+# is in README (Reliability).
+TRANSPORT_ENV = "OMNIGUIDE_TRANSPORT"
+TRANSPORTS = ("shm", "udp")
+DEFAULT_TRANSPORT = "shm"
+NODE_PROFILE_NAME = "udp-loopback.xml"
+
+
+def graph_transport(env: Mapping[str, str]) -> str:
+    """The transport ``env`` asks of the graph's nodes (TRANSPORT_ENV, else DEFAULT_TRANSPORT)."""
+    name = env.get(TRANSPORT_ENV, "").strip() or DEFAULT_TRANSPORT
+    if name not in TRANSPORTS:
+        raise ValueError(f"{TRANSPORT_ENV}={name!r}: expected one of {', '.join(TRANSPORTS)}")
+    return name
+
+
+def node_transport_env(env: Mapping[str, str], profile_dir: Path) -> dict[str, str]:
+    """What the graph's node processes add to ``env`` for its transport: for udp on one host the
+    variables of udp_loopback_env, with the profile written into ``profile_dir``; nothing for shm,
+    across hosts (their nodes are on UDP already), on another rmw or with the user's own
+    transports. The start gate in the orchestrator's process keeps ``env`` as it is: a reader that
+    dies with the run, and a participant made after others in one process would not read the
+    profile."""
+    if graph_transport(env) != "udp":
+        return {}
+    profile = profile_dir / NODE_PROFILE_NAME
+    changes = udp_loopback_env(env, profile)
+    if changes:
+        profile.write_text(UDP_LOOPBACK_PROFILE)
     return changes

@@ -32,7 +32,7 @@ import yaml
 from omniguide_core.scenario.files import load_scenario
 from omniguide_core.scenario.schema import scenario_to_dict
 
-from .dds import claim_domain_id
+from .dds import claim_domain_id, node_transport_env
 from .hosts import (
     NETWORK_DDS_ENV,
     EmulatedHosts,
@@ -161,10 +161,11 @@ class Graph:
             raise ValueError(f"restart policy must be 'stop' or 'restart', got '{restart_policy}'")
         self.out_dir = out_dir
         self.params_file = params_file
-        self.env = env
+        (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+        # the nodes' transport (OMNIGUIDE_TRANSPORT); its profile, if any, is kept with the logs
+        self.env = {**env, **node_transport_env(env, out_dir / "logs")}
         self.restart_policy = restart_policy
         self.place = place or (lambda name, command: command)   # (node, command) -> the command on its host
-        (out_dir / "logs").mkdir(parents=True, exist_ok=True)
         self.nodes = {name: NodeProcess(name, pkg, exe, out_dir / "logs" / f"{name}.log")
                       for name, (pkg, exe) in (NODE_EXECUTABLES if nodes is None else nodes).items()}
         self.events: list[str] = []

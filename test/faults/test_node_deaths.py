@@ -9,7 +9,8 @@
 | ZigBee emulator (fused, tight) | the EKF predicts only and says so, its covariance grows every period; the orchestrator's restart policy starts the emulator again and the EKF is back to "ok", its covariance shrinking | test_c_… |
 | bridge (realtime) | the simulator's motor drivers time out (command_timeout_s, wall, from the death): 0 V and the brakes, counted; < 1 cm/s within 1.5 s of sim after the timeout; the controller flags its feedback timeout | test_d_… |
 
-Measured numbers are printed (pytest -s) with the prefix "[deaths]".
+The graphs run on UDP over 127.0.0.1 (graph_helpers.sigkill_env says why). Measured numbers are
+printed (pytest -s) with the prefix "[deaths]".
 """
 from __future__ import annotations
 
@@ -103,6 +104,7 @@ def _call_until_answered(probe, service: str, attempts: int = 10) -> None:
 
 
 def _kill(nodes, name: str) -> float:
+    gh.assert_on_udp(nodes, name)
     process = nodes.process(name)
     os.kill(process.pid, signal.SIGKILL)
     assert process.wait(timeout=5) == -signal.SIGKILL
@@ -125,7 +127,7 @@ def test_a_dead_simulator_is_flagged_by_the_survivors_and_a_restarted_one_is_fol
     names = ["simulator", "bridge", "controller"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_a") as probe:
-        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        env = gh.sigkill_env(private_domain_env, domain)     # the nodes on UDP: its docstring
         for topic, msg_type in (("/wheel_cmd", JointState), ("/odom", Odometry), ("/sim/ground_truth", Odometry),
                                 ("/diagnostics", DiagnosticArray)):
             probe.record(topic, msg_type)
@@ -240,7 +242,7 @@ def test_b_dead_localizer_means_predict_only_until_it_returns_and_a_dead_ekf_sto
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "localizer", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_b") as probe:
-        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        env = gh.sigkill_env(private_domain_env, domain)     # the nodes on UDP: its docstring
         record_fused_topics(probe)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             gh.start_loop(probe, names, nodes_timeout_s=NODE_START_TIMEOUT_S)
@@ -320,7 +322,7 @@ def test_c_dead_zigbee_emulator_means_predict_only_with_growing_covariance_until
     names = ["simulator", "bridge", "controller", "zigbee_emulator", "ekf"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_c") as probe:
-        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        env = gh.sigkill_env(private_domain_env, domain)     # the nodes on UDP: its docstring
         record_fused_topics(probe)
         with gh.Nodes(tmp_path, params_file, env, names) as nodes:
             nodes.graph.restart_policy = "restart"   # what `--restart-policy restart` gives the orchestrator
@@ -407,7 +409,7 @@ def test_d_dead_bridge_times_the_simulators_motor_drivers_out_to_0_v_and_the_bra
     names = ["simulator", "bridge", "controller"]
     with gh.quiet_domain(int(private_domain_env["ROS_DOMAIN_ID"])) as domain, \
             gh.Probe(domain, name="deaths_probe_d") as probe:
-        env = dict(private_domain_env, ROS_DOMAIN_ID=str(domain))
+        env = gh.sigkill_env(private_domain_env, domain)     # the nodes on UDP: its docstring
         for topic, msg_type in (("/sim/ground_truth", Odometry), ("/diagnostics", DiagnosticArray),
                                 ("/sim/motor_voltage", JointState)):
             probe.record(topic, msg_type)
