@@ -11,6 +11,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -172,3 +173,87 @@ def test_calibrate_merges_into_an_existing_file_and_replace_overwrites_it(tmp_pa
     with pytest.raises(ValueError, match="not a calibration file"):
         run_calibrate("--readers", json.dumps(again), "--out", str(tmp_path / "other.yaml"), "--figure", "")
     assert shipped_digest() == before
+
+
+# ------------------------------------------------------------------------------------------
+# A radio floor that is not ideal: each run surveys its own site (calibration.site_survey_rows)
+# ------------------------------------------------------------------------------------------
+
+def fused_line(*overrides: str):
+    return load_scenario("experiment_line", ["controller.feedback=fused", *overrides])
+
+
+def run_rows(scenario) -> tuple[dict, np.ndarray]:
+    from omniguide_cli.run_params import build_run_params
+    params = build_run_params(scenario, Path("/dev/null"), "lockstep")
+    rows = np.asarray(params["localizer"]["calibrated_readers"], dtype=float).reshape(-1, 6)
+    assert params["ekf"]["calibrated_readers"] == params["localizer"]["calibrated_readers"]
+    return params, rows
+
+
+def test_an_ideal_radio_runs_on_the_shipped_calibration_as_before():
+    from omniguide_core.localization.run_params import surveys_its_site
+    scenario = fused_line()
+    assert not surveys_its_site(scenario)
+    _, rows = run_rows(scenario)
+    np.testing.assert_array_equal(rows, rows_of(SHIPPED))          # its rows as they are, bit for bit
+
+
+def test_the_survey_of_a_biased_site_absorbs_each_readers_bias_into_its_A():
+    """Reader biases b_i only (fields off: shadowing independent per reading, 4 dB, plus 2 dB of
+    fast fading): RSSI = (A_i + b_i) - 10 n_i log10 d + noise, so the least-squares intercept is
+    A_i + b_i, within its standard error sigma sqrt(sum x^2 / (N sum (x - xbar)^2)), x = -10 log10 d,
+    and n_i within sigma / sqrt(sum (x - xbar)^2)."""
+    from omniguide_core.localization.calibration import (
+        SURVEY_MARGIN_M,
+        SURVEY_READINGS,
+        SURVEY_SPACING_M,
+        calibration_grid,
+    )
+    from omniguide_core.localization.run_params import surveys_its_site
+    from omniguide_core.scenario.realism import zigbee_emulator_parameters
+    scenario = fused_line("zigbee.profile=thesis_hall", "zigbee.shadowing_correlation_m=0", "seed=3")
+    assert surveys_its_site(scenario)
+    params, rows = run_rows(scenario)
+    emulator = params["zigbee_emulator"]
+    bias = np.array(zigbee_emulator_parameters(scenario)["reader_bias_db"])
+    readers = np.array(emulator["readers"]).reshape(-1, 3)
+    site = np.array(emulator["site_readers"]).reshape(-1, 5)
+    true = np.array([site[np.argmin(np.linalg.norm(site[:, :3] - r, axis=1)), 3:5] for r in readers])
+    grid = calibration_grid(readers, SURVEY_SPACING_M, SURVEY_MARGIN_M)
+    sigma = math.hypot(4.0, 2.0)
+    checked = 0
+    for i, reader in enumerate(readers):
+        d = np.linalg.norm(np.column_stack([grid, np.full(len(grid), emulator["tag_height"])]) - reader, axis=1)
+        x = np.repeat(-10.0 * np.log10(d), SURVEY_READINGS)
+        sxx = float(np.sum((x - x.mean()) ** 2))
+        se_A, se_n = sigma * math.sqrt(float(np.sum(x ** 2)) / (x.size * sxx)), sigma / math.sqrt(sxx)
+        assert abs(rows[i, 3] - (true[i, 0] + bias[i])) < 3.0 * se_A, (i, rows[i, 3], true[i, 0], bias[i], se_A)
+        assert abs(rows[i, 4] - true[i, 1]) < 3.0 * se_n, (i, rows[i, 4], true[i, 1], se_n)
+        assert abs(rows[i, 5] - sigma) < 0.15 * sigma          # the residual: the per-reading std
+        checked += abs(bias[i]) > 3.0 * se_A                   # a bias the survey must have found
+    assert checked >= 1, f"no bias beyond the fit's error at this seed: {bias}, se {se_A:.2f} dB"
+
+
+def test_a_site_with_a_calibration_of_its_own_keeps_it(new_floor):
+    from omniguide_core.localization.run_params import surveys_its_site
+    scenario = load_scenario(str(new_floor / "new_floor.yaml"), ["zigbee.profile=thesis_hall",
+                                                                  "controller.feedback=fused"])
+    assert not surveys_its_site(scenario)
+    _, rows = run_rows(scenario)
+    np.testing.assert_array_equal(rows, rows_of(new_floor / "new_floor_calibration.yaml"))
+
+
+def test_a_fleet_is_calibrated_on_its_one_floor_robot_1s():
+    from omniguide_cli import fleet
+    from omniguide_core.localization.calibration import site_survey_rows
+    scenarios = [fused_line("zigbee.profile=thesis_hall", f"seed={seed}") for seed in (1, 2)]
+    robot_params = [run_rows(s)[0] for s in scenarios]
+    own = [np.array(p["localizer"]["calibrated_readers"]) for p in robot_params]
+    assert not np.array_equal(own[0], own[1])           # each seed alone: a site of its own
+    fleet.calibrate_on_the_shared_site(scenarios, robot_params)
+    shared = site_survey_rows(fleet.shared_emulator_params(robot_params)).ravel()
+    for params in robot_params:
+        np.testing.assert_array_equal(params["localizer"]["calibrated_readers"], shared)
+        np.testing.assert_array_equal(params["ekf"]["calibrated_readers"], shared)
+    np.testing.assert_array_equal(shared, own[0])       # robot 1's site

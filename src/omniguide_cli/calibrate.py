@@ -31,12 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omniguide_core.localization.calibration import (
-    calibration_grid,
-    calibration_readings,
-    fit_log_distance_trimmed,
-    static_fix_errors,
-)
+from omniguide_core.localization.calibration import calibration_grid, static_fix_errors, survey
 from omniguide_core.localization.radio import ReaderCalibration, RssiEmulator
 from omniguide_core.localization.reader_table import (
     CALIBRATION_ROW,
@@ -109,16 +104,6 @@ def make_emulator(readers: np.ndarray, config: dict, shadowing_db: float, rng: n
                         outlier_db=config.get("outlier_db", 20.0), rng=rng)
 
 
-def calibrate(emulator: RssiEmulator, grid: np.ndarray, tag_height: float, readings: int):
-    """Per reader: (fit, distances, rssi, kept mask)."""
-    data = calibration_readings(emulator, grid, tag_height, readings)
-    results = []
-    for d, rssi in data:
-        fit, keep = fit_log_distance_trimmed(d, rssi)
-        results.append((fit, d, rssi, keep))
-    return results
-
-
 def run(args: argparse.Namespace, extra: list[str] | None = None) -> int:
     if args.readings < 1 or args.spacing <= 0.0 or args.shadowing_db < 0.0 or args.seed < 0:
         raise ValueError("--readings >= 1, --spacing > 0, --shadowing-db >= 0 and --seed >= 0 are required")
@@ -128,7 +113,7 @@ def run(args: argparse.Namespace, extra: list[str] | None = None) -> int:
     layout = readers if len(readers) >= 3 else reader_rows(config["site_readers"], SITE_ROW, "site_readers")[:, :3]
     grid = calibration_grid(layout, args.spacing, args.margin)
     emulator = make_emulator(readers, config, args.shadowing_db, np.random.default_rng(args.seed))
-    results = calibrate(emulator, grid, tag_height, args.readings)
+    results = survey(emulator, grid, tag_height, args.readings)
 
     print(f"calibrated {len(readers)} readers at {len(grid)} grid points ({args.spacing:g} m spacing inside the "
           f"layout), {args.readings} readings per reader each, shadowing {args.shadowing_db:g} dB, seed {args.seed}")
@@ -284,7 +269,7 @@ def static_check(args: argparse.Namespace, config: dict, tag_height: float) -> N
     for sigma in sorted(set(STATIC_SWEEP_DB) | {args.shadowing_db}):
         rng = np.random.default_rng(args.seed + 1000)
         emulator = make_emulator(readers, config, sigma, rng)
-        fits = [r[0] for r in calibrate(emulator, grid, tag_height, args.readings)]
+        fits = [r[0] for r in survey(emulator, grid, tag_height, args.readings)]
         errors = static_fix_errors(emulator, fits, THESIS_TEST_POSITIONS, tag_height, n_samples, args.trials)
         mean, median = np.nanmean(errors, axis=0), np.nanmedian(errors, axis=0)
         mark = " <- --shadowing-db" if sigma == args.shadowing_db else ""

@@ -26,6 +26,8 @@ from typing import Any, Sequence
 
 import yaml
 
+from omniguide_core.localization.calibration import site_survey_rows
+from omniguide_core.localization.run_params import surveys_its_site, use_site_survey
 from omniguide_core.scenario.files import load_fleet, load_scenario
 from omniguide_core.scenario.schema import Scenario, scenario_to_dict
 
@@ -116,6 +118,16 @@ def shared_emulator_params(robot_params: Sequence[dict[str, dict[str, Any]]]) ->
     return emulator
 
 
+def calibrate_on_the_shared_site(scenarios: Sequence[Scenario], robot_params: Sequence[dict[str, dict[str, Any]]]) -> None:
+    """A fleet that surveys its site (run_params.surveys_its_site) has one floor, robot 1's
+    (shared_emulator_params): every robot's localizer and EKF get that survey, not one of the
+    site its own seed would make."""
+    if surveys_its_site(scenarios[0]):
+        rows = site_survey_rows(shared_emulator_params(robot_params))
+        for params in robot_params:
+            use_site_survey(params, rows)
+
+
 def write_robot_params_file(path: Path, namespace: str, node_params: dict[str, dict[str, Any]]) -> None:
     """One robot's --params-file: its nodes by full name (/robot_1/simulator)."""
     document = {f"{namespace}/{name}": {"ros__parameters": node_params[name]} for name in ROBOT_NODES}
@@ -151,6 +163,8 @@ def run_fleet(scenario_ref: str, out: Path, robots: int | None = None, overrides
         robot_params.append(robot_run_params(k, scenario, scenario_file, mode))
         namespaces.append(robot_namespace(k))
     fused = bool(robot_params[0]["ekf"].get("enabled"))
+    if fused:
+        calibrate_on_the_shared_site(scenarios, robot_params)
     env, domain_lock = private_ros_env()
     graph = Graph(out, out / "params.yaml", env, nodes={})
     if fused:

@@ -75,12 +75,20 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "scenario_file": str(scenario_file),
         },
     }
-    from omniguide_core.localization.run_params import localization_run_params, zigbee_timeout_warning
+    from omniguide_core.localization.calibration import site_survey_rows
+    from omniguide_core.localization.run_params import (
+        localization_run_params,
+        surveys_its_site,
+        use_site_survey,
+        zigbee_timeout_warning,
+    )
     localization, extra_s = localization_run_params(
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
     if localization["zigbee_emulator"].get("enabled"):
         localization["zigbee_emulator"].update(zigbee_emulator_parameters(scenario))
+        if surveys_its_site(scenario):     # a site of its own: calibrated there, as 2.3.3.1 asks
+            use_site_survey(localization, site_survey_rows(localization["zigbee_emulator"]))
     node_params.update(localization)
     node_params["ekf"]["control_rate_hz"] = float(rate)     # its wheel-slip detector's period
     follow_bridge_watchdog(node_params)

@@ -1,17 +1,34 @@
 """Reader calibration of Section 2.3.3.6 on the core: a grid of calibration points inside the reader
-layout, the readings there, a trimmed log-distance fit per reader, and the static-fix Monte
-Carlo. ROS-free.
+layout, the readings there, a trimmed log-distance fit per reader (:func:`survey`, what
+``./omniguide calibrate`` runs), a run's survey of its own site (:func:`site_survey_rows`), and the
+static-fix Monte Carlo. ROS-free.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from omniguide_core.localization.fixes import fix_from_readings
-from omniguide_core.localization.radio import ReaderCalibration, RssiEmulator, fit_log_distance
-from omniguide_core.localization.reader_table import rssi_sigmas
+from omniguide_core.localization.radio import SENSITIVITY_DBM, ReaderCalibration, RssiEmulator, fit_log_distance
+from omniguide_core.localization.radio_environment import RadioEnvironment, radio_channel_of
+from omniguide_core.localization.reader_table import (
+    SITE_ROW,
+    match_readers,
+    reader_rows,
+    rssi_sigmas,
+    site_parameters_for,
+)
 from omniguide_core.localization.validation import LocalizationError
+
+# The survey of config/zigbee_calibration.yaml (its header): a 0.5 m grid 0.2 m inside the layout,
+# 20 readings per reader at each point.
+SURVEY_SPACING_M = 0.5
+SURVEY_MARGIN_M = 0.2
+SURVEY_READINGS = 20
+# A run's survey of its own site draws its readings from [seed, SURVEY_STREAM] and its fast fading
+# from [seed, SURVEY_STREAM, 1]: none of the run's own streams (radio_environment's header).
+SURVEY_STREAM = 5
 
 # --------------------------------------------------------------------------------------------
 # Calibration (2.1)-(2.3) on a grid, and the static fixes of 2.3.3.6
@@ -97,6 +114,59 @@ def fit_log_distance_trimmed(distances, rssi_values, k_sigma: float = 3.0,
         keep = new_keep
         calib = fit_log_distance(d[keep], rssi[keep])
     return calib, keep
+
+
+def survey(emulator: RssiEmulator, grid: np.ndarray, tag_height: float,
+           readings: int) -> list[tuple[ReaderCalibration, np.ndarray, np.ndarray, np.ndarray]]:
+    """(2.2)-(2.3) per reader on a survey: the tag at every ``grid`` point, ``readings`` readings per
+    reader there, the trimmed fit. Per reader: (fit, distances, RSSI, mask of the readings kept)."""
+    results = []
+    for d, rssi in calibration_readings(emulator, grid, tag_height, readings):
+        fit, keep = fit_log_distance_trimmed(d, rssi)
+        results.append((fit, d, rssi, keep))
+    return results
+
+
+def survey_layout(readers: np.ndarray, site_xyz: np.ndarray) -> np.ndarray:
+    """Whose layout a survey's grid fills: the site table's readers (where the shipped calibration
+    was surveyed: ./omniguide calibrate surveys them all) when every reader to calibrate is one of
+    them, else the readers' own (a new floor), or the site's if they are fewer than three."""
+    if len(readers) < 3 or all(index is not None for index in match_readers(readers, site_xyz)):
+        return np.asarray(site_xyz, dtype=float)
+    return np.asarray(readers, dtype=float)
+
+
+def site_survey_rows(emulator_params: Mapping[str, Any], readings: int = SURVEY_READINGS,
+                     spacing_m: float = SURVEY_SPACING_M, margin_m: float = SURVEY_MARGIN_M) -> np.ndarray:
+    """The calibration rows [x, y, z, A, n, residual RMS] of a run's survey of its own site.
+
+    2.3.3.1: "the calibration model must be done for each tag at an actual environment". A radio
+    floor that is not ideal (shadowing fields, reader biases: radio_environment) differs from site
+    to site, and each run's seed is a site, so a calibration surveyed elsewhere would leave its
+    biases and the mean of its fields in every range. This is :func:`survey` on the grid of the
+    shipped calibration (:func:`survey_layout`), in the very floor the zigbee emulator node will build from
+    ``emulator_params`` (its parameters for the run: readers, site table, tag height, shadowing,
+    seed, fields, fading, biases, dropouts): the fields and biases are the node's, the readings and
+    the fast fading are drawn from streams of their own (SURVEY_STREAM)."""
+    p = emulator_params
+    readers = reader_rows(p["readers"], 3, "readers")
+    site = reader_rows(p["site_readers"], SITE_ROW, "site_readers")
+    A, n = site_parameters_for(readers, site, p["default_true_A"], p["default_true_n"])
+    seed = int(p["seed"])
+    reading_std, environment = radio_channel_of(float(p["shadowing_db"]), len(readers), seed,
+                                                float(p.get("shadowing_correlation_m", 0.0)),
+                                                float(p.get("fast_fading_db", 0.0)), p.get("reader_bias_db", [0.0]))
+    if environment is not None:
+        environment = RadioEnvironment(environment.fields, environment.bias_db, environment.fast_fading_db,
+                                       np.random.default_rng([seed, SURVEY_STREAM, 1]))
+    emulator = RssiEmulator(readers, A, n, shadowing_db=reading_std,
+                            sensitivity_dbm=float(p.get("sensitivity_dbm", SENSITIVITY_DBM)),
+                            dropout_prob=float(p.get("dropout_prob", 0.0)), outlier_prob=float(p.get("outlier_prob", 0.0)),
+                            outlier_db=float(p.get("outlier_db", 20.0)), rng=np.random.default_rng([seed, SURVEY_STREAM]),
+                            environment=environment)
+    grid = calibration_grid(survey_layout(readers, site[:, :3]), spacing_m, margin_m)
+    fits = [fit for fit, *_ in survey(emulator, grid, float(p.get("tag_height", 1.0)), readings)]
+    return np.array([[*reader, fit.A, fit.n, fit.residual_rms_db] for reader, fit in zip(readers, fits)])
 
 
 def static_fix_errors(emulator: RssiEmulator, calibrations: Sequence[ReaderCalibration], positions,
