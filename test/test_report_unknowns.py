@@ -50,3 +50,17 @@ def test_a_known_mode_with_a_missing_wall_time_keeps_the_mode():
     metrics, warnings = report.run_metrics(_record(), SCENARIO_INFO, {"mode": "lockstep"})
     assert metrics["run"]["mode"] == "lockstep" and metrics["run"]["rtf"] is None
     assert len(warnings) == 1
+
+
+def test_a_run_that_ends_within_its_transient_reports_its_tracking_unknown_and_why(capsys, tmp_path):
+    """A fused run whose pose initialization was retried: 2 s of record after it, a 15 s transient."""
+    info = {**SCENARIO_INFO, "transient_s": 15.0}
+    metrics, warnings = report.run_metrics(_record(), info, {"wall_s": 4.0, "mode": "lockstep"},
+                                           initialization={"init_time_s": 94.07})
+    assert warnings == ["tracking unknown: no samples after a transient of 15.0 s (record lasts 2.000 s); "
+                        "the pose initialization ended at 94.07 s of sim time"]
+    assert metrics["run"]["sim_duration_s"] == 2.0 and metrics["control"]["rate_hz"] == 100.0
+    metrics["warnings"] = warnings
+    report.print_summary(metrics, [], tmp_path)
+    printed = capsys.readouterr().out
+    assert "tracking vs ground truth: mean unknown cm" in printed and printed.count("WARNING") == 1

@@ -244,7 +244,16 @@ def run_metrics(record: RunRecord, scenario_info: dict, run: dict,
         warnings.append(f"the run's wall time is not in the bag (omniguide_run.json: {wall_s!r}): rtf unknown")
     if mode == "unknown":
         warnings.append("the run's mode is not in the bag (omniguide_run.json): unknown")
+    if "unknown_because" in metrics["tracking"]:
+        warnings.append(f"tracking unknown: {metrics['tracking']['unknown_because']}"
+                        + _initialization_note(initialization))
     return metrics, warnings
+
+
+def _initialization_note(initialization: dict[str, float] | None) -> str:
+    """Where a fused run's scenario time went, when its pose initialization took it."""
+    init_s = (initialization or {}).get("init_time_s")
+    return f"; the pose initialization ended at {init_s:g} s of sim time" if init_s is not None else ""
 
 
 def honest_counts(metrics: dict, recording: dict[str, Any]) -> list[str]:

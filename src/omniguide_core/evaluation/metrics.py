@@ -76,14 +76,28 @@ def _finite_scalar(name: str, value: Any, minimum: float | None = None, strict: 
     return value
 
 
+class NoSamplesAfterTransient(MetricsError):
+    """A record that ends before its transient does (a fused run whose pose initialization was
+    retried spends the scenario's time on it): nothing to judge the tracking by."""
+
+
 def after_transient(record: RunRecord, transient_s: float) -> np.ndarray:
-    """Mask of samples with t - t[0] >= transient_s; raises if none remain."""
+    """Mask of samples with t - t[0] >= transient_s; raises NoSamplesAfterTransient if none remain."""
     transient_s = _finite_scalar("transient_s", transient_s, minimum=0.0)
     mask = (record.t - record.t[0]) >= transient_s - TIME_TOLERANCE_S
     if not np.any(mask):
-        raise MetricsError(f"no samples after a transient of {transient_s} s "
-                           f"(record lasts {record.duration_s} s)")
+        raise NoSamplesAfterTransient(f"no samples after a transient of {transient_s} s "
+                                      f"(record lasts {record.duration_s:.3f} s)")
     return mask
+
+
+def tracking_metrics_or_unknown(record: RunRecord, transient_s: float) -> dict[str, Any]:
+    """tracking_metrics, or for a record that ends within its transient only ``transient_s`` and
+    ``unknown_because`` (the reason): the rest of a run's metrics still stand."""
+    try:
+        return tracking_metrics(record, transient_s)
+    except NoSamplesAfterTransient as exc:
+        return {"transient_s": float(transient_s), "unknown_because": str(exc)}
 
 
 def tracking_metrics(record: RunRecord, transient_s: float) -> dict[str, float | int]:
@@ -247,7 +261,7 @@ def build_metrics(record: RunRecord, scenario_info: Mapping[str, Any], run_info:
         raise MetricsError(f"'scenario_info.seed' must be an integer, got {seed!r}")
     wall_s = _finite_scalar("run_info.wall_s", _required(run_info, "run_info", "wall_s"), minimum=0.0, strict=True)
     metrics: dict[str, Any] = {
-        "tracking": tracking_metrics(record, _required(scenario_info, "scenario_info", "transient_s")),
+        "tracking": tracking_metrics_or_unknown(record, _required(scenario_info, "scenario_info", "transient_s")),
         "control": control_metrics(record, _required(scenario_info, "scenario_info", "rate_hz"),
                                    scenario_info.get("beta_true")),
         "run": {

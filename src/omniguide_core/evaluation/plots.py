@@ -18,7 +18,12 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from omniguide_core.evaluation.metrics import REPORT_CM_PER_M, REPORT_DEG_PER_RAD, pose_error, tracking_metrics
+from omniguide_core.evaluation.metrics import (
+    REPORT_CM_PER_M,
+    REPORT_DEG_PER_RAD,
+    pose_error,
+    tracking_metrics_or_unknown,
+)
 from omniguide_core.evaluation.path_distance import distance_to_polyline
 from omniguide_core.evaluation.run_record import RunRecord, valid_rows
 
@@ -200,12 +205,15 @@ def plot_localization(record: RunRecord, path: str | Path, *, title: str = "") -
 
 
 def _titles(name: str, metrics: dict[str, Any], saturated_fraction: float) -> dict[str, str]:
-    tracking = (f"mean {metrics['mean_cm']:.2f} cm, std {metrics['std_cm']:.2f} cm, "
-                f"cross-track {metrics['cross_track_mean_cm']:.2f} cm")
+    if "unknown_because" in metrics:
+        tracking = heading = f"tracking unknown: {metrics['unknown_because']}"
+    else:
+        tracking = (f"mean {metrics['mean_cm']:.2f} cm, std {metrics['std_cm']:.2f} cm, "
+                    f"cross-track {metrics['cross_track_mean_cm']:.2f} cm")
+        heading = f"{tracking}, heading rms {metrics['heading_rms_deg']:.2f} deg"
     return {
         "trajectory": f"{name}: trajectory\n{tracking}",
-        "errors": f"{name}: errors after {metrics['transient_s']:g} s transient\n{tracking}, "
-                  f"heading rms {metrics['heading_rms_deg']:.2f} deg",
+        "errors": f"{name}: errors after {metrics['transient_s']:g} s transient\n{heading}",
         "beta_hat": f"{name}: adaptive estimate beta-hat",
         "voltages": f"{name}: wheel voltages, saturated {100.0 * saturated_fraction:.1f} % of samples",
         "localization": f"{name}: localization errors",
@@ -219,7 +227,7 @@ def write_all_plots(record: RunRecord, out_dir: str | Path, title: str, *, trans
     ``title`` is the scenario name; the figure titles add the key tracking metrics.
     """
     out_dir = Path(out_dir)
-    titles = _titles(title, tracking_metrics(record, transient_s), float(np.mean(record.saturated)))
+    titles = _titles(title, tracking_metrics_or_unknown(record, transient_s), float(np.mean(record.saturated)))
     written = [
         plot_trajectory(record, out_dir / "trajectory.png", title=titles["trajectory"]),
         plot_errors(record, out_dir / "errors.png", title=titles["errors"], transient_s=transient_s),

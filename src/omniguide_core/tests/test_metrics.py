@@ -286,6 +286,25 @@ def test_build_metrics_without_estimates_or_true_beta_writes_null_not_nan(tmp_pa
         build_metrics(_record(t, line, line), info, {"mode": "model"})
 
 
+def test_a_record_that_ends_within_its_transient_keeps_every_metric_but_the_tracking(tmp_path):
+    """A fused run whose pose initialization was retried can spend its scenario on it: 7.07 s of
+    record against a 15 s transient (seen under the thesis_hall radio). Its control and run figures
+    still stand; the tracking says why it is unknown, and the pictures are still drawn."""
+    t = _time_base(707)                                     # 7.07 s at 100 Hz
+    line = _line_reference(t)
+    m = build_metrics(_record(t, line, line), {**_scenario_info(), "transient_s": 15.0}, {"wall_s": 1.0, "mode": "lockstep"})
+    assert m["tracking"] == {"transient_s": 15.0,
+                             "unknown_because": "no samples after a transient of 15.0 s (record lasts 7.060 s)"}
+    assert m["control"]["rate_hz"] == RATE_HZ and m["run"]["sim_duration_s"] == pytest.approx(7.06)
+    assert "NaN" not in write_metrics_json(tmp_path / "m.json", m).read_text()
+    files = write_all_plots(_record(t, line, line), tmp_path / "plots", "line", transient_s=15.0)
+    assert [f.name for f in files] == ["trajectory.png", "errors.png", "beta_hat.png", "voltages.png"]
+    for f in files:
+        _assert_png(f)
+    with pytest.raises(MetricsError, match="no samples after a transient"):   # asked for directly: refused
+        tracking_metrics(_record(t, line, line), 15.0)
+
+
 # ------------------------------------------------------------------------------------------
 # Plots
 # ------------------------------------------------------------------------------------------
