@@ -19,6 +19,11 @@ Killed readers (why test_graph_faults g's bridge watchdog once tripped 3 s late 
 controller's SIGKILL): the same writer and live reader beside BUSY_LOOPS busy loops; a third
 subscriber of the 9 topics is started, SIGKILLed 1.5-2.5 s later, and started again, for the whole
 publish; the case names the killed process's transport (shared memory, or UDP on 127.0.0.1).
+What they look for: Fast DDS builds boost.interprocess with a 1000 ms lock timeout, so a reader
+killed while it holds the mutex of one of its shared-memory ports holds every push to that port
+1 s (holds of 1, 2 or 3 s: one per port and writer thread). It takes a kill at that moment, which
+the busy loops make likelier (a preempted reader holds the mutex longer): rare, so a run may
+catch none. The graph's answer is ``--transport udp`` (dds.node_transport_env).
 """
 from __future__ import annotations
 
