@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from omniguide_core.localization.calibration import calibration_grid, static_fix_errors, survey
+from omniguide_core.localization.calibration import calibration_grid, split_residual, static_fix_errors, survey
 from omniguide_core.localization.radio import ReaderCalibration, RssiEmulator
 from omniguide_core.localization.reader_table import (
     CALIBRATION_ROW,
@@ -117,14 +117,18 @@ def run(args: argparse.Namespace, extra: list[str] | None = None) -> int:
 
     print(f"calibrated {len(readers)} readers at {len(grid)} grid points ({args.spacing:g} m spacing inside the "
           f"layout), {args.readings} readings per reader each, shadowing {args.shadowing_db:g} dB, seed {args.seed}")
-    print(f"{'reader':>6} {'x':>6} {'y':>6} {'z':>5} {'A fit':>7} {'n fit':>6} {'resid':>6} {'kept':>10} "
-          f"{'(true A':>8} {'n)':>5}")
-    for i, ((fit, _d, _, keep), reader) in enumerate(zip(results, readers)):
+    # The residual told apart (calibration.split_residual): what stays at a point, what each reading adds.
+    print(f"{'reader':>6} {'x':>6} {'y':>6} {'z':>5} {'A fit':>7} {'n fit':>6} {'resid':>6} {'static':>7} "
+          f"{'reading':>8} {'kept':>10} {'(true A':>8} {'n)':>5}")
+    for i, (result, reader) in enumerate(zip(results, readers)):
+        fit, keep = result.fit, result.keep
+        split = split_residual(result) if args.readings > 1 else None
+        parts = f"{split.static_db:5.2f}dB {split.per_reading_db:6.2f}dB" if split else f"{'-':>7} {'-':>8}"
         print(f"{i:>6} {reader[0]:6.2f} {reader[1]:6.2f} {reader[2]:5.2f} {fit.A:7.2f} {fit.n:6.3f} "
-              f"{fit.residual_rms_db:5.2f}dB {int(keep.sum()):>5}/{keep.size:<5}"
+              f"{fit.residual_rms_db:5.2f}dB {parts} {int(keep.sum()):>5}/{keep.size:<5}"
               f"{emulator.A[i]:8.1f} {emulator.n[i]:5.2f}")
     out = Path(args.out)
-    surveyed = calibration_rows(readers, [r[0] for r in results])
+    surveyed = calibration_rows(readers, [r.fit for r in results])
     earlier: list[str] = []
     if out.exists() and not args.replace:
         existing, earlier = read_calibration(out)
@@ -227,7 +231,8 @@ def draw_curves(path: Path, readers: np.ndarray, results) -> None:
     rows = math.ceil(m / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.2 * rows), squeeze=False)
     rng = np.random.default_rng(0)
-    for i, (fit, d, rssi, keep) in enumerate(results):
+    for i, result in enumerate(results):
+        fit, d, rssi, keep = result.fit, result.distances, result.rssi, result.keep
         ax = axes[i // cols][i % cols]
         shown = rng.choice(d.size, size=min(d.size, 600), replace=False)
         ax.scatter(d[shown][keep[shown]], rssi[shown][keep[shown]], s=4, alpha=0.35, color="tab:blue",
@@ -247,7 +252,7 @@ def draw_curves(path: Path, readers: np.ndarray, results) -> None:
     for j in range(m, rows * cols):
         axes[j // cols][j % cols].axis("off")
     fig.suptitle("Calibration curves RSSI = A - 10 n log10 d (cf. Fig. 2.8); residual RMS "
-                 + ", ".join(f"{r[0].residual_rms_db:.1f}" for r in results) + " dB", fontsize=10)
+                 + ", ".join(f"{r.fit.residual_rms_db:.1f}" for r in results) + " dB", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -269,7 +274,7 @@ def static_check(args: argparse.Namespace, config: dict, tag_height: float) -> N
     for sigma in sorted(set(STATIC_SWEEP_DB) | {args.shadowing_db}):
         rng = np.random.default_rng(args.seed + 1000)
         emulator = make_emulator(readers, config, sigma, rng)
-        fits = [r[0] for r in survey(emulator, grid, tag_height, args.readings)]
+        fits = [r.fit for r in survey(emulator, grid, tag_height, args.readings)]
         errors = static_fix_errors(emulator, fits, THESIS_TEST_POSITIONS, tag_height, n_samples, args.trials)
         mean, median = np.nanmean(errors, axis=0), np.nanmedian(errors, axis=0)
         mark = " <- --shadowing-db" if sigma == args.shadowing_db else ""

@@ -75,7 +75,7 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "scenario_file": str(scenario_file),
         },
     }
-    from omniguide_core.localization.calibration import site_survey_rows
+    from omniguide_core.localization.calibration import site_survey, survey_note, survey_rows
     from omniguide_core.localization.run_params import (
         localization_run_params,
         surveys_its_site,
@@ -88,7 +88,12 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
     if localization["zigbee_emulator"].get("enabled"):
         localization["zigbee_emulator"].update(zigbee_emulator_parameters(scenario))
         if surveys_its_site(scenario):     # a site of its own: calibrated there, as 2.3.3.1 asks
-            use_site_survey(localization, site_survey_rows(localization["zigbee_emulator"]))
+            readers, surveys = site_survey(localization["zigbee_emulator"])
+            use_site_survey(localization, survey_rows(readers, surveys))
+            note, warning = survey_note(surveys)
+            print(f"[omniguide] zigbee: {note}", file=sys.stderr, flush=True)
+            if warning:
+                print(f"[omniguide] WARNING: {warning}", file=sys.stderr, flush=True)
     node_params.update(localization)
     node_params["ekf"]["control_rate_hz"] = float(rate)     # its wheel-slip detector's period
     follow_bridge_watchdog(node_params)

@@ -5,7 +5,9 @@ static-fix Monte Carlo. ROS-free.
 """
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -80,13 +82,14 @@ def _inside_margin(p: np.ndarray, hull: np.ndarray, margin: float) -> bool:
 
 
 def calibration_readings(emulator: RssiEmulator, positions: np.ndarray, tag_height: float,
-                         readings_per_position: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per reader, the (3-D distance, RSSI) pairs the emulator reports with the tag at each position
-    (missing readings left out)."""
+                         readings_per_position: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per reader, the (3-D distance, RSSI, index of the position) of every reading the emulator
+    reports with the tag at each position (missing readings left out)."""
     m = len(emulator.readers)
     d: list[list[float]] = [[] for _ in range(m)]
     rssi: list[list[float]] = [[] for _ in range(m)]
-    for x, y in positions:
+    point: list[list[int]] = [[] for _ in range(m)]
+    for j, (x, y) in enumerate(positions):
         tag = np.array([x, y, tag_height])
         ranges = np.linalg.norm(emulator.readers - tag, axis=1)
         for _ in range(readings_per_position):
@@ -94,7 +97,8 @@ def calibration_readings(emulator: RssiEmulator, positions: np.ndarray, tag_heig
                 if value is not None:
                     d[i].append(float(ranges[i]))
                     rssi[i].append(float(value))
-    return [(np.array(a), np.array(b)) for a, b in zip(d, rssi)]
+                    point[i].append(j)
+    return [(np.array(a), np.array(b), np.array(c, dtype=int)) for a, b, c in zip(d, rssi, point)]
 
 
 def fit_log_distance_trimmed(distances, rssi_values, k_sigma: float = 3.0,
@@ -116,15 +120,62 @@ def fit_log_distance_trimmed(distances, rssi_values, k_sigma: float = 3.0,
     return calib, keep
 
 
-def survey(emulator: RssiEmulator, grid: np.ndarray, tag_height: float,
-           readings: int) -> list[tuple[ReaderCalibration, np.ndarray, np.ndarray, np.ndarray]]:
+@dataclass(frozen=True)
+class ReaderSurvey:
+    """One reader's survey: its fit, and per reading the distance [m], the RSSI [dBm], whether the
+    trimmed fit kept it and the index of the survey point it was taken at."""
+
+    fit: ReaderCalibration
+    distances: np.ndarray
+    rssi: np.ndarray
+    keep: np.ndarray
+    point: np.ndarray
+
+
+def survey(emulator: RssiEmulator, grid: np.ndarray, tag_height: float, readings: int) -> list[ReaderSurvey]:
     """(2.2)-(2.3) per reader on a survey: the tag at every ``grid`` point, ``readings`` readings per
-    reader there, the trimmed fit. Per reader: (fit, distances, RSSI, mask of the readings kept)."""
+    reader there, the trimmed fit."""
     results = []
-    for d, rssi in calibration_readings(emulator, grid, tag_height, readings):
+    for d, rssi, point in calibration_readings(emulator, grid, tag_height, readings):
         fit, keep = fit_log_distance_trimmed(d, rssi)
-        results.append((fit, d, rssi, keep))
+        results.append(ReaderSurvey(fit, d, rssi, keep, point))
     return results
+
+
+@dataclass(frozen=True)
+class ResidualSplit:
+    """A survey's residual about its fit [dB], told apart: ``static_db``, what stays the same at a
+    point (a shadowing field: averaging there does not shrink it), and ``per_reading_db``, what
+    changes from reading to reading (fading); over ``points`` points of ``readings`` readings each
+    (the mean count)."""
+
+    static_db: float
+    per_reading_db: float
+    points: int
+    readings: float
+
+
+def split_residual(reader: ReaderSurvey) -> ResidualSplit:
+    """The one-way random-effects analysis of variance of the kept readings' residuals, grouped by
+    survey point: the within-point mean square estimates the per-reading variance s_w^2, and the
+    variance of the point means is the static variance plus s_w^2 / k (k readings a point), so
+    s_static^2 = (MS_between - MS_within) / k0 with k0 the unbalanced-design mean count
+    (N - sum k_j^2 / N) / (J - 1), clipped at 0. Why it matters: a fix from n readings averaged at
+    one spot has an RSSI error of variance s_static^2 + s_w^2 / n, not (s_static^2 + s_w^2) / n."""
+    fit = reader.fit
+    kept = reader.keep
+    residual = reader.rssi[kept] - (fit.A - 10.0 * fit.n * np.log10(reader.distances[kept]))
+    groups = [residual[reader.point[kept] == j] for j in np.unique(reader.point[kept])]
+    counts = np.array([g.size for g in groups], dtype=float)
+    n, points = float(counts.sum()), len(groups)
+    if points < 2 or n - points < 1:
+        raise LocalizationError(f"a residual split needs >= 2 points and a repeated reading, got {points} points, "
+                                f"{int(n)} readings")
+    means = np.array([g.mean() for g in groups])
+    within = sum(float(np.sum((g - g.mean()) ** 2)) for g in groups) / (n - points)
+    between = float(np.sum(counts * (means - residual.mean()) ** 2)) / (points - 1)
+    k0 = (n - float(np.sum(counts ** 2)) / n) / (points - 1)
+    return ResidualSplit(math.sqrt(max(0.0, (between - within) / k0)), math.sqrt(within), points, n / points)
 
 
 def survey_layout(readers: np.ndarray, site_xyz: np.ndarray) -> np.ndarray:
@@ -136,9 +187,10 @@ def survey_layout(readers: np.ndarray, site_xyz: np.ndarray) -> np.ndarray:
     return np.asarray(readers, dtype=float)
 
 
-def site_survey_rows(emulator_params: Mapping[str, Any], readings: int = SURVEY_READINGS,
-                     spacing_m: float = SURVEY_SPACING_M, margin_m: float = SURVEY_MARGIN_M) -> np.ndarray:
-    """The calibration rows [x, y, z, A, n, residual RMS] of a run's survey of its own site.
+def site_survey(emulator_params: Mapping[str, Any], readings: int = SURVEY_READINGS,
+                spacing_m: float = SURVEY_SPACING_M, margin_m: float = SURVEY_MARGIN_M) -> tuple[np.ndarray, list[ReaderSurvey]]:
+    """(the readers (m, 3), their surveys) of a run's survey of its own site: its calibration rows
+    are :func:`survey_rows` of them.
 
     2.3.3.1: "the calibration model must be done for each tag at an actual environment". A radio
     floor that is not ideal (shadowing fields, reader biases: radio_environment) differs from site
@@ -165,8 +217,36 @@ def site_survey_rows(emulator_params: Mapping[str, Any], readings: int = SURVEY_
                             outlier_db=float(p.get("outlier_db", 20.0)), rng=np.random.default_rng([seed, SURVEY_STREAM]),
                             environment=environment)
     grid = calibration_grid(survey_layout(readers, site[:, :3]), spacing_m, margin_m)
-    fits = [fit for fit, *_ in survey(emulator, grid, float(p.get("tag_height", 1.0)), readings)]
-    return np.array([[*reader, fit.A, fit.n, fit.residual_rms_db] for reader, fit in zip(readers, fits)])
+    return readers, survey(emulator, grid, float(p.get("tag_height", 1.0)), readings)
+
+
+def survey_rows(readers: np.ndarray, surveys: Sequence[ReaderSurvey]) -> np.ndarray:
+    """Calibration rows [x, y, z, A, n, residual RMS] of surveyed readers."""
+    return np.array([[*reader, s.fit.A, s.fit.n, s.fit.residual_rms_db] for reader, s in zip(readers, surveys)])
+
+
+def site_survey_rows(emulator_params: Mapping[str, Any], **survey_options: Any) -> np.ndarray:
+    """The calibration rows of a run's survey of its own site (:func:`site_survey`)."""
+    return survey_rows(*site_survey(emulator_params, **survey_options))
+
+
+# A static part above this in a surveyed site is worth a warning: the localizer and the EKF take
+# each reading's error as independent, so n readings at one spot count as n times the information.
+STATIC_WARNING_DB = 1.0
+
+
+def survey_note(surveys: Sequence[ReaderSurvey]) -> tuple[str, Optional[str]]:
+    """(what a site survey found, a warning or None): each reader's residual and its split."""
+    splits = [split_residual(s) for s in surveys]
+    parts = ", ".join(f"{s.fit.residual_rms_db:.1f} ({p.static_db:.1f} static, {p.per_reading_db:.1f} per reading)"
+                      for s, p in zip(surveys, splits))
+    note = f"{len(surveys)} readers surveyed at {splits[0].points} points of their own site; residual dB: {parts}"
+    worst = max(p.static_db for p in splits)
+    if worst <= STATIC_WARNING_DB:
+        return note, None
+    return note, (f"the site's readings carry a static part of up to {worst:.1f} dB (a shadowing field) that averaging at "
+                  "one spot does not shrink; the localizer and the EKF take every reading's error as independent, "
+                  "so their fixes and covariances will be too confident here (issue 14)")
 
 
 def static_fix_errors(emulator: RssiEmulator, calibrations: Sequence[ReaderCalibration], positions,
