@@ -192,7 +192,7 @@ def run_rows(scenario) -> tuple[dict, np.ndarray]:
 
 
 def test_an_ideal_radio_runs_on_the_shipped_calibration_as_before():
-    from omniguide_core.localization.run_params import surveys_its_site
+    from omniguide_core.scenario.realism import surveys_its_site
     scenario = fused_line()
     assert not surveys_its_site(scenario)
     _, rows = run_rows(scenario)
@@ -210,8 +210,7 @@ def test_the_survey_of_a_biased_site_absorbs_each_readers_bias_into_its_A():
         SURVEY_SPACING_M,
         calibration_grid,
     )
-    from omniguide_core.localization.run_params import surveys_its_site
-    from omniguide_core.scenario.realism import zigbee_emulator_parameters
+    from omniguide_core.scenario.realism import surveys_its_site, zigbee_emulator_parameters
     scenario = fused_line("zigbee.profile=thesis_hall", "zigbee.shadowing_correlation_m=0", "seed=3")
     assert surveys_its_site(scenario)
     params, rows = run_rows(scenario)
@@ -236,7 +235,7 @@ def test_the_survey_of_a_biased_site_absorbs_each_readers_bias_into_its_A():
 
 
 def test_a_site_with_a_calibration_of_its_own_keeps_it(new_floor):
-    from omniguide_core.localization.run_params import surveys_its_site
+    from omniguide_core.scenario.realism import surveys_its_site
     scenario = load_scenario(str(new_floor / "new_floor.yaml"), ["zigbee.profile=thesis_hall",
                                                                   "controller.feedback=fused"])
     assert not surveys_its_site(scenario)

@@ -27,8 +27,9 @@ from typing import Any, Sequence
 import yaml
 
 from omniguide_core.localization.calibration import site_survey_rows
-from omniguide_core.localization.run_params import surveys_its_site, use_site_survey
+from omniguide_core.localization.run_params import use_site_survey
 from omniguide_core.scenario.files import load_fleet, load_scenario
+from omniguide_core.scenario.realism import surveys_its_site
 from omniguide_core.scenario.schema import Scenario, scenario_to_dict
 
 from .orchestrate import (
@@ -119,7 +120,7 @@ def shared_emulator_params(robot_params: Sequence[dict[str, dict[str, Any]]]) ->
 
 
 def calibrate_on_the_shared_site(scenarios: Sequence[Scenario], robot_params: Sequence[dict[str, dict[str, Any]]]) -> None:
-    """A fleet that surveys its site (run_params.surveys_its_site) has one floor, robot 1's
+    """A fleet that surveys its site (scenario.realism.surveys_its_site) has one floor, robot 1's
     (shared_emulator_params): every robot's localizer and EKF get that survey, not one of the
     site its own seed would make."""
     if surveys_its_site(scenarios[0]):

@@ -76,12 +76,8 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
         },
     }
     from omniguide_core.localization.calibration import site_survey, survey_note, survey_rows
-    from omniguide_core.localization.run_params import (
-        localization_run_params,
-        surveys_its_site,
-        use_site_survey,
-        zigbee_timeout_warning,
-    )
+    from omniguide_core.localization.run_params import localization_run_params, use_site_survey, zigbee_timeout_warning
+    from omniguide_core.scenario.realism import surveys_its_site
     localization, extra_s = localization_run_params(
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))

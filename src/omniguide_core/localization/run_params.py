@@ -28,14 +28,6 @@ def calibration_file(config_dir: str | Path, scenario) -> Path:
     return Path(own) if own is not None else Path(config_dir) / DEFAULT_CALIBRATION_FILE
 
 
-def surveys_its_site(scenario) -> bool:
-    """Whether a run calibrates its readers by surveying its own site
-    (calibration.site_survey_rows) rather than with a calibration file: when its radio floor is
-    not ideal (each seed a site of its own) and its scenario names no ``zigbee.calibration``."""
-    from omniguide_core.scenario.realism import radio_channel
-    return scenario.zigbee.calibration is None and radio_channel(scenario)[1] is not None
-
-
 def use_site_survey(node_params: dict[str, dict], rows: np.ndarray) -> None:
     """The localizer and the EKF of a run calibrated by its site survey's ``rows`` (site_survey_rows)."""
     flat = [float(v) for v in np.asarray(rows, dtype=float).ravel()]

@@ -216,6 +216,13 @@ def radio_channel(scenario) -> tuple[float, Optional[RadioEnvironment]]:
     return _radio_realism(zigbee).channel(zigbee.shadowing_db, len(zigbee.readers), scenario.seed)
 
 
+def surveys_its_site(scenario) -> bool:
+    """Whether a run calibrates its readers by surveying its own site
+    (localization.calibration.site_survey) rather than with a calibration file: when its radio
+    floor is not ideal (each seed a site of its own) and its scenario names no ``zigbee.calibration``."""
+    return scenario.zigbee.calibration is None and radio_channel(scenario)[1] is not None
+
+
 def _radio_realism(zigbee):
     realism = RADIO_PROFILES[zigbee.profile or DEFAULT_RADIO_PROFILE]
     return type(realism)(**{**{f.name: getattr(realism, f.name) for f in fields(realism)},
