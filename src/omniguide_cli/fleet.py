@@ -24,9 +24,9 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
 import yaml
 
-from omniguide_core.localization.calibration import site_survey_rows
 from omniguide_core.localization.run_params import use_site_survey
 from omniguide_core.scenario.files import load_fleet, load_scenario
 from omniguide_core.scenario.realism import surveys_its_site
@@ -49,6 +49,7 @@ from .process_stats import cpu_seconds
 from .progress import Progress
 from .run_params import (
     build_run_params,
+    calibrate_by_site_survey,
     pace_by_recorder,
     relax_fail_safes_for_fleet,
     relax_watchdog_for_lockstep,
@@ -96,8 +97,9 @@ def fleet_scenarios(scenario_ref: str, robots: int | None = None, overrides: Seq
 
 
 def robot_run_params(k: int, scenario: Scenario, scenario_file: Path, mode: str) -> dict[str, dict[str, Any]]:
-    """Robot k's nodes' parameters: the one-robot run's, with its frames and its tag."""
-    params = build_run_params(scenario, scenario_file, mode)
+    """Robot k's nodes' parameters: the one-robot run's, with its frames and its tag (its site
+    survey, if any, is the fleet's one: calibrate_on_the_shared_site)."""
+    params = build_run_params(scenario, scenario_file, mode, survey_site=False)
     if mode == "lockstep":
         relax_watchdog_for_lockstep(params)
         relax_fail_safes_for_fleet(params)
@@ -124,9 +126,9 @@ def calibrate_on_the_shared_site(scenarios: Sequence[Scenario], robot_params: Se
     (shared_emulator_params): every robot's localizer and EKF get that survey, not one of the
     site its own seed would make."""
     if surveys_its_site(scenarios[0]):
-        rows = site_survey_rows(shared_emulator_params(robot_params))
-        for params in robot_params:
-            use_site_survey(params, rows)
+        calibrate_by_site_survey(robot_params[0], shared_emulator_params(robot_params))
+        for params in robot_params[1:]:
+            use_site_survey(params, np.asarray(robot_params[0]["localizer"]["calibrated_readers"]))
 
 
 def write_robot_params_file(path: Path, namespace: str, node_params: dict[str, dict[str, Any]]) -> None:

@@ -33,7 +33,21 @@ def _robot_dict(params: RobotParams) -> dict[str, Any]:
     return {**dataclasses.asdict(params), **frames}
 
 
-def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict[str, dict[str, Any]]:
+def calibrate_by_site_survey(node_params: dict[str, dict[str, Any]], emulator_params: dict[str, Any]) -> None:
+    """The localizer and the EKF of ``node_params`` calibrated by a survey of the floor the zigbee
+    emulator of ``emulator_params`` builds (calibration.site_survey), and what it found printed."""
+    from omniguide_core.localization.calibration import site_survey, survey_note, survey_rows
+    from omniguide_core.localization.run_params import use_site_survey
+    readers, surveys = site_survey(emulator_params)
+    use_site_survey(node_params, survey_rows(readers, surveys))
+    note, warning = survey_note(surveys)
+    print(f"[omniguide] zigbee: {note}", file=sys.stderr, flush=True)
+    if warning:
+        print(f"[omniguide] WARNING: {warning}", file=sys.stderr, flush=True)
+
+
+def build_run_params(scenario: Scenario, scenario_file: Path, mode: str,
+                     survey_site: bool = True) -> dict[str, dict[str, Any]]:
     """ros__parameters for every node of the graph, from config/ and the scenario (its realism
     keys too: the drawn robot, encoders and radio floor, as ``simulate_on_plant`` draws them)."""
     cfg = config_dir()
@@ -75,21 +89,15 @@ def build_run_params(scenario: Scenario, scenario_file: Path, mode: str) -> dict
             "scenario_file": str(scenario_file),
         },
     }
-    from omniguide_core.localization.calibration import site_survey, survey_note, survey_rows
-    from omniguide_core.localization.run_params import localization_run_params, use_site_survey, zigbee_timeout_warning
+    from omniguide_core.localization.run_params import localization_run_params, zigbee_timeout_warning
     from omniguide_core.scenario.realism import surveys_its_site
     localization, extra_s = localization_run_params(
         cfg, scenario, _robot_dict(nominal), float(node_params["controller"].get("goal_speed_mps", 0.2)),
         float(node_params["controller"].get("goal_accel_mps2", 0.1)))
     if localization["zigbee_emulator"].get("enabled"):
         localization["zigbee_emulator"].update(zigbee_emulator_parameters(scenario))
-        if surveys_its_site(scenario):     # a site of its own: calibrated there, as 2.3.3.1 asks
-            readers, surveys = site_survey(localization["zigbee_emulator"])
-            use_site_survey(localization, survey_rows(readers, surveys))
-            note, warning = survey_note(surveys)
-            print(f"[omniguide] zigbee: {note}", file=sys.stderr, flush=True)
-            if warning:
-                print(f"[omniguide] WARNING: {warning}", file=sys.stderr, flush=True)
+        if survey_site and surveys_its_site(scenario):     # a site of its own: calibrated there, as 2.3.3.1 asks
+            calibrate_by_site_survey(localization, localization["zigbee_emulator"])
     node_params.update(localization)
     node_params["ekf"]["control_rate_hz"] = float(rate)     # its wheel-slip detector's period
     follow_bridge_watchdog(node_params)
