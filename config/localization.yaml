@@ -72,6 +72,10 @@ localizer:
     init_publish_lead_s: 2.0    # the controller plans the scenario route meanwhile (seconds of CPU)
     init_max_attempts: 3
     rssi_sigma_db: 0.0           # 0 = each reader's calibration residual
+    # The site's static shadowing std [dB] (a field over the floor: the same at the same spot). A fix
+    # from n readings averaged then has an RSSI error of variance static^2 + rssi_sigma^2 / n. 0 =
+    # readings independent. A run that surveys its own site sets it (calibration.shadowing_model).
+    shadowing_static_db: 0.0
 
 ekf:
   ros__parameters:
@@ -97,6 +101,11 @@ ekf:
     rssi_delay_s: 0.1
     history_s: 3.0
     rssi_sigma_db: 0.0
+    # With both set, each reader gets a shadowing state of this std [dB], Gauss-Markov over this
+    # distance travelled [m] (ekf_config.PoseFilterConfig), and rssi_sigma_db is the per-reading part.
+    # 0 = readings independent. A run that surveys its own site sets all three (calibration.shadowing_model).
+    shadowing_static_db: 0.0
+    shadowing_correlation_m: 0.0
     # Wheel slip (omniguide_core.platform.wheel_slip, the bridge's detector run here on /wheel_states and
     # /wheel_cmd; without /wheel_cmd it is off): while a wheel slips the filter predicts with the
     # last rolling wheel speeds and grows its covariance by the withheld motion.

@@ -51,10 +51,12 @@ class Layout:
         self.tag_height = float(p["tag_height"])
         self.tolerance = float(p["reader_position_tolerance_m"])
         self.sigma_db = rssi_sigmas(self.calibrations, p["rssi_sigma_db"])
+        self.static_db = float(p["shadowing_static_db"])
 
     def describe(self) -> str:
         return ", ".join(f"#{i} ({r[0]:.2f}, {r[1]:.2f}, {r[2]:.2f}) A={c.A:.1f} n={c.n:.2f} sigma={s:.1f} dB"
-                         for i, (r, c, s) in enumerate(zip(self.readers, self.calibrations, self.sigma_db)))
+                         for i, (r, c, s) in enumerate(zip(self.readers, self.calibrations, self.sigma_db))) \
+            + (f"; static shadowing {self.static_db:.1f} dB" if self.static_db > 0.0 else "")
 
 
 # --------------------------------------------------------------------------------------------

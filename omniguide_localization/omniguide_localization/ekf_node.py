@@ -114,11 +114,7 @@ class EkfNode(Node):
         self.params = RobotParams.from_mapping({k: p[k] for k in RobotParams.__dataclass_fields__}, section="ekf")
         self.layout = Layout(p) if p["mode"] == "tight" else None
         try:
-            self.config = PoseFilterConfig(
-                wheel_noise_floor=p["wheel_noise_floor"], wheel_noise_slope=p["wheel_noise_slope"],
-                process_noise_floor=tuple(p["process_noise_floor"]), gate_sigma=p["gate_sigma"],
-                zigbee_timeout=p["zigbee_timeout_s"], max_position_std=p["max_position_std"],
-                max_heading_std=p["max_heading_std"], slip_withheld_std=p["slip_withheld_std"])
+            self.config = PoseFilterConfig.from_ekf_params(p)
             self.guess = (np.asarray(p["initial_pose_guess"], dtype=float),
                           np.diag(np.square(np.asarray(p["initial_std_guess"], dtype=float))))
             delay = p["rssi_delay_s"] if p["mode"] == "tight" else p["fix_delay_s"]

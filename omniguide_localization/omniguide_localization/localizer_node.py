@@ -92,7 +92,8 @@ class LocalizerNode(Node):
         self.layout = Layout(p)
         try:
             self.window = FixWindow(self.layout.readers, self.layout.calibrations, self.layout.tag_height,
-                                    p["window_size"], p["window_max_span_s"], self.layout.sigma_db)
+                                    p["window_size"], p["window_max_span_s"], self.layout.sigma_db,
+                                    static_db=self.layout.static_db)
             self.sequencer = self._make_sequencer() if len(self.layout.readers) >= 3 else None
         except LocalizationError as exc:
             raise ConfigError(str(exc)) from exc
@@ -125,7 +126,8 @@ class LocalizerNode(Node):
         initializer = PoseInitializer(self.layout.readers, self.layout.calibrations, self.layout.tag_height,
                                       n_samples=p["init_samples"], move_distance=p["init_move_distance_m"],
                                       move_body_direction=p["init_move_direction_rad"],
-                                      collect_timeout=p["init_collect_timeout_s"], sigma_db=None)
+                                      collect_timeout=p["init_collect_timeout_s"], sigma_db=None,
+                                      static_db=self.layout.static_db)
         initializer.sigma_db = self.layout.sigma_db.copy()
         return InitSequencer(initializer, p["goal_speed_mps"], p["goal_accel_mps2"], p["init_goal_lead_s"],
                              p["init_settle_s"], refine=p["init_refine"], sigma_db=self.layout.sigma_db)

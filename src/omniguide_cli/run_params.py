@@ -36,10 +36,10 @@ def _robot_dict(params: RobotParams) -> dict[str, Any]:
 def calibrate_by_site_survey(node_params: dict[str, dict[str, Any]], emulator_params: dict[str, Any]) -> None:
     """The localizer and the EKF of ``node_params`` calibrated by a survey of the floor the zigbee
     emulator of ``emulator_params`` builds (calibration.site_survey), and what it found printed."""
-    from omniguide_core.localization.calibration import site_survey, survey_note, survey_rows
+    from omniguide_core.localization.calibration import shadowing_model, site_survey, survey_note, survey_rows
     from omniguide_core.localization.run_params import use_site_survey
     readers, surveys = site_survey(emulator_params)
-    use_site_survey(node_params, survey_rows(readers, surveys))
+    use_site_survey(node_params, survey_rows(readers, surveys), shadowing_model(surveys))
     note, warning = survey_note(surveys)
     print(f"[omniguide] zigbee: {note}", file=sys.stderr, flush=True)
     if warning:

@@ -123,13 +123,15 @@ def fit_log_distance_trimmed(distances, rssi_values, k_sigma: float = 3.0,
 @dataclass(frozen=True)
 class ReaderSurvey:
     """One reader's survey: its fit, and per reading the distance [m], the RSSI [dBm], whether the
-    trimmed fit kept it and the index of the survey point it was taken at."""
+    trimmed fit kept it and the index of the survey point it was taken at; ``grid``, the survey
+    points (x, y) [m] those indices name, when known."""
 
     fit: ReaderCalibration
     distances: np.ndarray
     rssi: np.ndarray
     keep: np.ndarray
     point: np.ndarray
+    grid: Optional[np.ndarray] = None
 
 
 def survey(emulator: RssiEmulator, grid: np.ndarray, tag_height: float, readings: int) -> list[ReaderSurvey]:
@@ -138,7 +140,7 @@ def survey(emulator: RssiEmulator, grid: np.ndarray, tag_height: float, readings
     results = []
     for d, rssi, point in calibration_readings(emulator, grid, tag_height, readings):
         fit, keep = fit_log_distance_trimmed(d, rssi)
-        results.append(ReaderSurvey(fit, d, rssi, keep, point))
+        results.append(ReaderSurvey(fit, d, rssi, keep, point, np.asarray(grid, dtype=float)[:, :2]))
     return results
 
 
@@ -162,10 +164,8 @@ def split_residual(reader: ReaderSurvey) -> ResidualSplit:
     s_static^2 = (MS_between - MS_within) / k0 with k0 the unbalanced-design mean count
     (N - sum k_j^2 / N) / (J - 1), clipped at 0. Why it matters: a fix from n readings averaged at
     one spot has an RSSI error of variance s_static^2 + s_w^2 / n, not (s_static^2 + s_w^2) / n."""
-    fit = reader.fit
-    kept = reader.keep
-    residual = reader.rssi[kept] - (fit.A - 10.0 * fit.n * np.log10(reader.distances[kept]))
-    groups = [residual[reader.point[kept] == j] for j in np.unique(reader.point[kept])]
+    _, groups = _residual_groups(reader)
+    residual = np.concatenate(groups)
     counts = np.array([g.size for g in groups], dtype=float)
     n, points = float(counts.sum()), len(groups)
     if points < 2 or n - points < 1:
@@ -176,6 +176,78 @@ def split_residual(reader: ReaderSurvey) -> ResidualSplit:
     between = float(np.sum(counts * (means - residual.mean()) ** 2)) / (points - 1)
     k0 = (n - float(np.sum(counts ** 2)) / n) / (points - 1)
     return ResidualSplit(math.sqrt(max(0.0, (between - within) / k0)), math.sqrt(within), points, n / points)
+
+
+def _residual_groups(reader: ReaderSurvey) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(the survey points' indices, the kept readings' residuals about the fit at each) [dB]."""
+    fit, kept = reader.fit, reader.keep
+    residual = reader.rssi[kept] - (fit.A - 10.0 * fit.n * np.log10(reader.distances[kept]))
+    points = np.unique(reader.point[kept])
+    return points, [residual[reader.point[kept] == j] for j in points]
+
+
+# The correlation distances tried by shadowing_correlation_m [m]: 0.1 m to 30 m, 2 % apart.
+CORRELATION_CANDIDATES_M = np.geomspace(0.1, 30.0, 290)
+
+
+def shadowing_correlation_m(surveys: Sequence[ReaderSurvey]) -> float:
+    """The field's correlation distance d_c [m] that the surveys' variogram fits, pooled over readers.
+
+    Each survey point's mean residual m_j is the field there plus the fading averaged over its k_j
+    readings, so half the squared difference of two points h apart has the expectation
+    gamma(h) = sigma^2 (1 - exp(-h / d_c)) + s_w^2 (1/k_j + 1/k_l) / 2 (Gudmundson's model with the
+    fading as its nugget; s_w from :func:`split_residual`). With the nugget taken off, every pair of
+    every reader enters a least-squares fit of sigma_i^2 (1 - exp(-h / d_c)): per reader its sill
+    sigma_i^2 in closed form, d_c the one of CORRELATION_CANDIDATES_M with the least squared error.
+    Pairs further apart than half the survey's extent are left out (too few, and the fit's own
+    trend has eaten into them)."""
+    terms = []
+    for reader in surveys:
+        if reader.grid is None:
+            raise LocalizationError("a correlation distance needs each survey's grid (calibration.survey)")
+        points, groups = _residual_groups(reader)
+        xy = reader.grid[points]
+        means = np.array([g.mean() for g in groups])
+        counts = np.array([g.size for g in groups], dtype=float)
+        fading_sq = split_residual(reader).per_reading_db ** 2
+        first, second = np.triu_indices(len(points), k=1)
+        h = np.hypot(*(xy[first] - xy[second]).T)
+        near = h <= 0.5 * h.max()
+        gamma = 0.5 * (means[first] - means[second]) ** 2 \
+            - 0.5 * fading_sq * (1.0 / counts[first] + 1.0 / counts[second])
+        terms.append((h[near], gamma[near]))
+    if not terms or sum(len(h) for h, _ in terms) < 2:
+        raise LocalizationError("a correlation distance needs surveys of >= 2 points")
+
+    def squared_error(d_c: float) -> float:
+        total = 0.0
+        for h, gamma in terms:
+            shape = 1.0 - np.exp(-h / d_c)
+            sill = max(0.0, float(shape @ gamma) / float(shape @ shape))
+            total += float(np.sum((gamma - sill * shape) ** 2))
+        return total
+
+    return float(min(CORRELATION_CANDIDATES_M, key=squared_error))
+
+
+@dataclass(frozen=True)
+class ShadowingModel:
+    """The radio as the filters model it, from a site survey: the static part's std
+    ``static_db`` and the per-reading part's ``per_reading_db`` [dB] (root mean square over the
+    readers of :func:`split_residual`) and the static part's correlation distance
+    ``correlation_m`` [m] (:func:`shadowing_correlation_m`)."""
+
+    static_db: float
+    per_reading_db: float
+    correlation_m: float
+
+
+def shadowing_model(surveys: Sequence[ReaderSurvey]) -> ShadowingModel:
+    """The :class:`ShadowingModel` a site survey finds."""
+    splits = [split_residual(s) for s in surveys]
+    return ShadowingModel(float(np.sqrt(np.mean([p.static_db ** 2 for p in splits]))),
+                          float(np.sqrt(np.mean([p.per_reading_db ** 2 for p in splits]))),
+                          shadowing_correlation_m(surveys))
 
 
 def survey_layout(readers: np.ndarray, site_xyz: np.ndarray) -> np.ndarray:
@@ -230,8 +302,9 @@ def site_survey_rows(emulator_params: Mapping[str, Any], **survey_options: Any) 
     return survey_rows(*site_survey(emulator_params, **survey_options))
 
 
-# A static part above this in a surveyed site is worth a warning: the localizer and the EKF take
-# each reading's error as independent, so n readings at one spot count as n times the information.
+# A static part above this in a surveyed site is worth a warning: the localizer's fixes and the EKF
+# model it (shadowing_model), but the initialization's refinement (pose_refinement) still takes
+# every reading's error as independent, and a short move cannot tell a field from an offset.
 STATIC_WARNING_DB = 1.0
 
 
@@ -245,8 +318,9 @@ def survey_note(surveys: Sequence[ReaderSurvey]) -> tuple[str, Optional[str]]:
     if worst <= STATIC_WARNING_DB:
         return note, None
     return note, (f"the site's readings carry a static part of up to {worst:.1f} dB (a shadowing field) that averaging at "
-                  "one spot does not shrink; the localizer and the EKF take every reading's error as independent, "
-                  "so their fixes and covariances will be too confident here (issue 14)")
+                  "one spot does not shrink; the localizer's fixes and the EKF model it, but the pose initialization's "
+                  "refinement takes every reading as independent and its short move cannot tell the field from the "
+                  "pose: expect its pose, and so the fused run, to be off by about a metre or more (issue 14)")
 
 
 def static_fix_errors(emulator: RssiEmulator, calibrations: Sequence[ReaderCalibration], positions,

@@ -12,7 +12,17 @@ process noise B Q B^T (2.20) leaves B undefined (erratum 12). Here:
 * loose update with a ZigBee position fix, C = [I_2 0] (a fix has no heading), (2.16)-(2.22);
 * pose update, C = I_3 (the thesis's C, for the pose-initialisation result);
 * tight update with one reader's RSSI through h(X) = A_i - 10 n_i log10 |p - T_i|, usable with
-  fewer than three readers in view.
+  fewer than three readers in view;
+* with a static shadowing field in the model (``PoseFilterConfig.models_shadowing``), each reader
+  heard adds a state s_i [dB], its field at the tag's place, and h(X) gains + s_i. A field is the
+  same at the same spot, so readings taken there are not independent: without s_i, n readings at
+  one place count as n times the information and the estimate is pulled, confidently, to where the
+  field says (2 m and 80 degrees off, with a stated 0.1 m, at a 4 dB field: issue 14). s_i is a
+  first-order Gauss-Markov process in the distance travelled d, s(k) = phi s(k-1) + w with
+  phi = exp(-|delta d| / d_c) and var w = sigma_s^2 (1 - phi^2): stationary of std sigma_s with
+  Gudmundson's correlation exp(-d / d_c) along the path, the state-augmentation answer to coloured
+  measurement noise (Bryson and Henrikson, 1968). Standing still, phi = 1: more readings there
+  only average the fading.
 
 Every update is gated on the Mahalanobis distance of its innovation. The gate alone does not stop a
 reader that keeps repeating one value (a few dB of innovation per metre of range error: it stays
@@ -54,7 +64,8 @@ class _OdometryEKF(ExtendedKalmanFilter):
     """filterpy's EKF with the state prediction replaced by the odometry map.
 
     ``predict(u)`` is called with u = f(X, omega) already evaluated (the RK2 step), because F and Q
-    need that step too; filterpy then does P = F P F^T + Q and keeps x_prior / P_prior.
+    need that step too; filterpy then does P = F P F^T + Q and keeps x_prior / P_prior. X is the pose,
+    then one shadowing state per reader heard when the field is modelled.
     """
 
     def predict_x(self, u=0) -> None:
@@ -83,6 +94,7 @@ class PoseFilter:
         self._floor_density = np.square(np.asarray(self.config.process_noise_floor, dtype=float))
         self._var_cap = np.array([self.config.max_position_std ** 2] * 2 + [self.config.max_heading_std ** 2])
         self._ekf = _OdometryEKF(dim_x=3, dim_z=1)
+        self._shadowing: dict[str, int] = {}            # reader label -> index of its state in X
         self.accepted = {source: 0 for source in SOURCES}
         self.rejected = {source: 0 for source in SOURCES}
         self.last_accepted: dict[str, Optional[float]] = {source: None for source in SOURCES}
@@ -99,12 +111,30 @@ class PoseFilter:
     @property
     def pose(self) -> np.ndarray:
         """(x, y, theta) [m, m, rad], theta in (-pi, pi]. A copy."""
-        return self._ekf.x.copy()
+        return self._ekf.x[:3].copy()
 
     @property
     def covariance(self) -> np.ndarray:
         """3x3 covariance of (x, y, theta). A copy."""
-        return self._ekf.P.copy()
+        return self._ekf.P[:3, :3].copy()
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(X, P) whole: the pose, then the readers' shadowing states in the order first heard. Copies."""
+        return self._ekf.x.copy(), self._ekf.P.copy()
+
+    @property
+    def shadowing(self) -> dict[str, tuple[float, float]]:
+        """Each reader's shadowing estimate and its std [dB], by reader label (empty when not modelled)."""
+        return {label: (float(self._ekf.x[i]), math.sqrt(float(self._ekf.P[i, i]))) for label, i in self._shadowing.items()}
+
+    def restore_state(self, state: np.ndarray, covariance: np.ndarray) -> None:
+        """Set (X, P) back to an earlier :attr:`state`, as :meth:`restore`. Readers first heard
+        since then keep their prior (0 dB, sigma_s, uncorrelated)."""
+        x, P = self._prior_state(), self._prior_covariance()
+        k = len(state)
+        x[:k], P[:k, :k] = state, covariance
+        self._ekf.x, self._ekf.P = x, P
 
     def reset(self, pose, covariance, t: float = 0.0) -> None:
         """Restart at ``pose`` with ``covariance`` (e.g. a PoseInitializer result) at time t.
@@ -113,13 +143,37 @@ class PoseFilter:
         self._t_reset = _finite_time(t)
 
     def restore(self, pose, covariance) -> None:
-        """Set the state back to an earlier (pose, covariance), e.g. to fuse a late measurement at
-        its stamp, without restarting the ZigBee timeout clock: refused readings are no news."""
+        """Set the pose back to (pose, covariance) without restarting the ZigBee timeout clock
+        (refused readings are no news); the shadowing states, if any, go back to their prior. To
+        return to an earlier moment whole, e.g. to fuse a late measurement at its stamp, use
+        :meth:`restore_state`."""
         pose = _finite_vector("pose", pose, 3).copy()
         pose[2] = wrap_angle(pose[2])
-        self._ekf.x = pose
-        self._ekf.P = _covariance_matrix("covariance", covariance, 3, allow_singular=True)
+        covariance = _covariance_matrix("covariance", covariance, 3, allow_singular=True)
+        # the shadowing states start again from their prior: a new pose says nothing of the field
+        self._ekf.x, self._ekf.P = self._prior_state(), self._prior_covariance()
+        self._ekf.x[:3], self._ekf.P[:3, :3] = pose, covariance
         self._bound_covariance()
+
+    def _prior_state(self) -> np.ndarray:
+        return np.zeros(3 + len(self._shadowing))
+
+    def _prior_covariance(self) -> np.ndarray:
+        P = np.zeros((3 + len(self._shadowing),) * 2)
+        P[3:, 3:] = np.eye(len(self._shadowing)) * self.config.shadowing_static_db ** 2
+        return P
+
+    def _shadowing_index(self, label: str) -> int:
+        """The index of reader ``label``'s shadowing state, added at its prior when first heard."""
+        if label not in self._shadowing:
+            x, P = self._ekf.x, self._ekf.P
+            self._shadowing[label] = len(x)
+            grown = _OdometryEKF(dim_x=len(x) + 1, dim_z=1)
+            grown.x = np.append(x, 0.0)
+            grown.P = np.pad(P, ((0, 1), (0, 1)))
+            grown.P[-1, -1] = self.config.shadowing_static_db ** 2
+            self._ekf = grown
+        return self._shadowing[label]
 
     # ----------------------------------------------------------------------------------------
     # prediction (2.15), (2.19)-(2.20)
@@ -145,18 +199,30 @@ class PoseFilter:
         else:
             grip = _finite_vector("grip_speeds", grip_speeds, 4)
             new, F, Q = self._odometry_prediction(grip, grip, dt)
-            withheld = odometry_step(self._ekf.x, omega_prev, omega_now, dt, self.params)[0] - new
+            withheld = odometry_step(self._ekf.x[:3], omega_prev, omega_now, dt, self.params)[0] - new
             withheld[2] = wrap_angle(withheld[2])
             Q += (self.config.slip_withheld_std ** 2 * NOISE_REFERENCE_INTERVAL / dt) * np.outer(withheld, withheld)
             self.slip_periods += 1
         Q[np.diag_indices(3)] += self._floor_density * dt
+        if self._shadowing:
+            new, F, Q = self._with_shadowing(new, F, Q)
         self._ekf.F = F
         self._ekf.Q = Q
         self._ekf.predict(u=new)
         self._bound_covariance()
 
+    def _with_shadowing(self, new: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The prediction of X whole: the shadowing states decay by phi = exp(-|delta d| / d_c) over
+        the planar distance the pose moves, and gain sigma_s^2 (1 - phi^2) of variance."""
+        x = self._ekf.x
+        phi = math.exp(-math.hypot(new[0] - x[0], new[1] - x[1]) / self.config.shadowing_correlation_m)
+        k = len(x)
+        F_all, Q_all = np.eye(k) * phi, np.eye(k) * (self.config.shadowing_static_db ** 2 * (1.0 - phi * phi))
+        F_all[:3, :3], Q_all[:3, :3] = F, Q
+        return np.concatenate([new, phi * x[3:]]), F_all, Q_all
+
     def _odometry_prediction(self, omega_prev, omega_now, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        new, F, G = odometry_step(self._ekf.x, omega_prev, omega_now, dt, self.params)
+        new, F, G = odometry_step(self._ekf.x[:3], omega_prev, omega_now, dt, self.params)
         mean_speed = 0.5 * np.abs(np.asarray(omega_prev, dtype=float) + np.asarray(omega_now, dtype=float))
         sigma = self.config.wheel_noise_floor + self.config.wheel_noise_slope * mean_speed
         return new, F, (G * (sigma ** 2 * (NOISE_REFERENCE_INTERVAL / dt))) @ G.T
@@ -169,27 +235,30 @@ class PoseFilter:
         """Loose update with a ZigBee position fix (2.16)-(2.22), C = [I_2 0]. True if accepted."""
         z = _finite_vector("xy", xy, 2)
         R = _covariance_matrix("fix covariance", covariance, 2)
-        H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        H = np.eye(2, len(self._ekf.x))
         return self._gated_update("position_fix", t, z, R, lambda x: H, lambda x: x[:2], np.subtract)
 
     def update_pose(self, pose, covariance, t: float) -> bool:
         """Update with a full pose (x, y, theta), C = I_3 as in (2.16); heading residual wrapped."""
         z = _finite_vector("pose", pose, 3)
         R = _covariance_matrix("pose covariance", covariance, 3)
-        H = np.eye(3)
-        return self._gated_update("pose", t, z, R, lambda x: H, lambda x: x.copy(), _pose_residual)
+        H = np.eye(3, len(self._ekf.x))
+        return self._gated_update("pose", t, z, R, lambda x: H, lambda x: x[:3].copy(), _pose_residual)
 
     def update_rssi(self, reader_xyz, calib: ReaderCalibration, rssi_dbm: float, sigma_db: float,
                     tag_height: float, t: float) -> bool:
         """Tightly coupled update with one reader's RSSI [dBm] through h(X) = A - 10 n log10 |p - T|.
 
         One reader at a time: even a single reader in view corrects the position along the line
-        to it, where a loose fix needs three. ``sigma_db`` is the per-reading RSSI std (shadowing).
+        to it, where a loose fix needs three. ``sigma_db`` is the per-reading RSSI std (shadowing;
+        the fading alone when the field is modelled: its static part is the reader's state).
         The reading goes through the reader's :class:`ReaderHealth` first: a quarantined reader's
         readings are judged but not fused. True if fused.
         """
         T, z, R, H_of, h_of = self._rssi_model(reader_xyz, calib, rssi_dbm, sigma_db, tag_height)
         t = _finite_time(t)
+        if self.config.models_shadowing:
+            H_of, h_of = self._shadowed(self._shadowing_index(reader_label(T)), H_of, h_of)
         innovation = float(z[0] - h_of(self._ekf.x)[0])
         H = H_of(self._ekf.x)
         normalized = innovation / math.sqrt(float((H @ self._ekf.P @ H.T)[0, 0] + R[0, 0]))
@@ -211,6 +280,16 @@ class PoseFilter:
         R = np.array([[sigma * sigma]])
         return (T, z, R, lambda x: rssi_model(x, T, calib, z_tag)[1],
                 lambda x: np.array([rssi_model(x, T, calib, z_tag)[0]]))
+
+    @staticmethod
+    def _shadowed(index: int, H_of: Callable, h_of: Callable) -> tuple[Callable, Callable]:
+        """h(X) + s_index and its Jacobian over X whole."""
+        def jacobian(x: np.ndarray) -> np.ndarray:
+            H = np.zeros((1, len(x)))
+            H[0, :3] = H_of(x)[0]
+            H[0, index] = 1.0
+            return H
+        return jacobian, lambda x: h_of(x) + x[index]
 
     def _reader_agreement(self, candidate: "ReaderHealth") -> bool:
         """Whether the admitted readers other than ``candidate`` agree with the estimate: at least one
@@ -249,7 +328,8 @@ class PoseFilter:
         P = 0.5 * (self._ekf.P + self._ekf.P.T)
         cap = self._var_cap
         if P[0, 0] > cap[0] or P[1, 1] > cap[1] or P[2, 2] > cap[2]:
-            scale = np.sqrt(np.minimum(1.0, cap / P.diagonal()))
+            scale = np.ones(len(P))
+            scale[:3] = np.sqrt(np.minimum(1.0, cap / P.diagonal()[:3]))
             P = P * np.outer(scale, scale)
         self._ekf.P = P
 

@@ -38,6 +38,13 @@ class PoseFilterConfig:
         it is readmitted. reader_quarantine: False = judge and count, but fuse every reading anyway.
     slip_withheld_std: while a wheel slips, the std of the withheld wheel motion's error, as a
         fraction of that motion over NOISE_REFERENCE_INTERVAL (:meth:`PoseFilter.predict`).
+    shadowing_static_db, shadowing_correlation_m: the site's static shadowing (a field over the
+        floor, radio_environment) as the filter models it: each reader heard gets a state of its
+        own, its offset [dB] at the tag's place, of std ``shadowing_static_db``, first-order
+        Gauss-Markov in the distance travelled with correlation distance
+        ``shadowing_correlation_m`` (Gudmundson's exp(-d / d_c)); the tight update's sigma_db is
+        then the per-reading part only. Both 0 (the default): readings independent, no such state.
+        From the site survey (calibration.split_residual, calibration.shadowing_correlation).
     """
 
     wheel_noise_floor: float = 0.05
@@ -64,6 +71,23 @@ class PoseFilterConfig:
     # 1.0, 0.41 m at 2.0; inflating the wheel noise instead while keeping the wheels' motion did
     # worse than nothing (0.50, 0.61, 0.83 m at x100, x1e3, x1e4 against 0.42 m).
     slip_withheld_std: float = 0.5
+    shadowing_static_db: float = 0.0
+    shadowing_correlation_m: float = 0.0
+
+    @property
+    def models_shadowing(self) -> bool:
+        """Whether each reader gets a shadowing state (both its std and its distance set)."""
+        return self.shadowing_static_db > 0.0 and self.shadowing_correlation_m > 0.0
+
+    @classmethod
+    def from_ekf_params(cls, p) -> "PoseFilterConfig":
+        """The filter's settings from the ekf node's parameters (config/localization.yaml's section)."""
+        return cls(wheel_noise_floor=p["wheel_noise_floor"], wheel_noise_slope=p["wheel_noise_slope"],
+                   process_noise_floor=tuple(p["process_noise_floor"]), gate_sigma=p["gate_sigma"],
+                   zigbee_timeout=p["zigbee_timeout_s"], max_position_std=p["max_position_std"],
+                   max_heading_std=p["max_heading_std"], slip_withheld_std=p["slip_withheld_std"],
+                   shadowing_static_db=p.get("shadowing_static_db", 0.0),
+                   shadowing_correlation_m=p.get("shadowing_correlation_m", 0.0))
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -18,6 +18,7 @@ import numpy as np
 from omniguide_core.localization.radio import (
     ReaderCalibration,
     average_rssi,
+    averaged_rssi_sigma,
     distance_from_rssi,
     distance_sigma_from_rssi,
 )
@@ -185,12 +186,13 @@ def inlier_readings(samples: Sequence[float], sigma_db: float, k_sigma: float = 
 
 def fix_from_readings(readers: np.ndarray, calibrations: Sequence[ReaderCalibration],
                       samples: Sequence[Sequence[float]], tag_height: float,
-                      sigma_db: np.ndarray) -> PositionFix:
+                      sigma_db: np.ndarray, static_db: float = 0.0) -> PositionFix:
     """Steps 2-4 of 2.3.3.5 on one window: mean RSSI per reader (2.9) over the window's inliers
     (:func:`inlier_readings`), range (2.10), LS fix (2.5).
 
     ``samples[i]`` are reader i's readings; readers with none are left out. Each range's sigma is
-    the first-order one of (2.10) for the window mean, sigma_db / sqrt(count).
+    the first-order one of (2.10) for the window mean, sqrt(static_db^2 + sigma_db^2 / count)
+    (:func:`~omniguide_core.localization.radio.averaged_rssi_sigma`).
     """
     used = [i for i, s in enumerate(samples) if len(s) > 0]
     if len(used) < 3:
@@ -200,7 +202,7 @@ def fix_from_readings(readers: np.ndarray, calibrations: Sequence[ReaderCalibrat
         kept = inlier_readings(samples[i], sigma_db[i])
         d = distance_from_rssi(average_rssi(kept), calibrations[i])
         ranges.append(d)
-        sigmas.append(distance_sigma_from_rssi(d, calibrations[i], sigma_db[i] / math.sqrt(len(kept))))
+        sigmas.append(distance_sigma_from_rssi(d, calibrations[i], averaged_rssi_sigma(sigma_db[i], len(kept), static_db)))
     return least_squares_position(np.asarray(readers)[used], ranges, tag_height, distance_sigma=np.array(sigmas))
 
 
@@ -227,7 +229,8 @@ class FixWindow:
     """
 
     def __init__(self, readers: np.ndarray, calibrations: Sequence[ReaderCalibration], tag_height: float,
-                 window_size: int, max_span_s: float, sigma_db: np.ndarray, min_readers: int = 3) -> None:
+                 window_size: int, max_span_s: float, sigma_db: np.ndarray, min_readers: int = 3,
+                 static_db: float = 0.0) -> None:
         if window_size < 1 or max_span_s <= 0.0 or min_readers < 3:
             raise LocalizationError("window_size >= 1, max_span_s > 0 and min_readers >= 3 are required")
         self.readers = np.asarray(readers, dtype=float)
@@ -237,6 +240,7 @@ class FixWindow:
         self.max_span_s = float(max_span_s)
         self.sigma_db = np.asarray(sigma_db, dtype=float)
         self.min_readers = int(min_readers)
+        self.static_db = float(static_db)
         self._open()
 
     def _open(self) -> None:
@@ -260,5 +264,5 @@ class FixWindow:
         if reporting < self.min_readers:
             raise TooFewReadersError(f"window closed with readings from {reporting} readers, "
                                     f"a fix needs >= {self.min_readers}")
-        fix = fix_from_readings(self.readers, self.calibrations, samples, self.tag_height, self.sigma_db)
+        fix = fix_from_readings(self.readers, self.calibrations, samples, self.tag_height, self.sigma_db, self.static_db)
         return StampedFix(t=float(np.mean(times)), fix=fix, counts=tuple(len(s) for s in samples))

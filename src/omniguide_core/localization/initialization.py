@@ -27,6 +27,7 @@ from omniguide_core.localization.radio import (
     MIN_RSSI_SIGMA_DB,
     ReaderCalibration,
     average_rssi,
+    averaged_rssi_sigma,
     distance_from_rssi,
     distance_sigma_from_rssi,
 )
@@ -168,13 +169,14 @@ class PoseInitializer:
     A fix is made once every reader has ``n_samples`` readings, or once at least three have and
     ``collect_timeout`` seconds have passed since the window opened (a silent reader does not block).
     ``sigma_db`` is the per-reading RSSI std used for the fix covariance; by default each reader's
-    calibration residual (floored at ``MIN_RSSI_SIGMA_DB``).
+    calibration residual (floored at ``MIN_RSSI_SIGMA_DB``). ``static_db``, the site's static
+    shadowing std (0: none), which averaging at one spot does not shrink (:func:`averaged_rssi_sigma`).
     """
 
     def __init__(self, readers, calibrations: Sequence[ReaderCalibration], tag_height: float,
                  n_samples: int = 20, move_distance: float = 1.0, move_body_direction: float = 0.0,
                  moving_window: Optional[int] = None, collect_timeout: float = 10.0,
-                 sigma_db: Optional[float] = None) -> None:
+                 sigma_db: Optional[float] = None, static_db: float = 0.0) -> None:
         T = finite_array("readers", readers, "an (m, 3) array", 2)
         if T.shape[1] != 3 or T.shape[0] < 3:
             raise LocalizationError(f"readers must be (m >= 3, 3), got shape {T.shape}")
@@ -194,6 +196,7 @@ class PoseInitializer:
                                    float(move_distance))
         self.sigma_db = np.array([max(MIN_RSSI_SIGMA_DB, c.residual_rms_db) if sigma_db is None
                                   else float(sigma_db) for c in self.calibrations])
+        self.static_db = finite_scalar("static_db", static_db)
         self.reset()
 
     def reset(self, t: float = 0.0) -> None:
@@ -259,7 +262,7 @@ class PoseInitializer:
             d = distance_from_rssi(average_rssi(samples), self.calibrations[i])
             ranges.append(d)
             sigmas.append(distance_sigma_from_rssi(d, self.calibrations[i],
-                                                   self.sigma_db[i] / math.sqrt(len(samples))))
+                                                   averaged_rssi_sigma(self.sigma_db[i], len(samples), self.static_db)))
         return least_squares_position(self.readers[used], ranges, self.tag_height,
                                       distance_sigma=np.array(sigmas))
 

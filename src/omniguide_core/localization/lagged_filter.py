@@ -35,7 +35,7 @@ WHEEL_GAP_S = 0.1
 class _Snapshot:
     t: float
     omega: np.ndarray
-    pose: np.ndarray
+    state: np.ndarray             # PoseFilter.state: the pose, then any shadowing states
     covariance: np.ndarray
     grip_speeds: Optional[np.ndarray] = None     # set while a wheel slipped (PoseFilter.predict)
     angles: Optional[np.ndarray] = None          # the encoders' wheel angles [rad], when known
@@ -133,7 +133,7 @@ class LaggedPoseFilter:
         self.filter.reset(pose, covariance, t)
         self.t_reset = t
         last = self._history[-1] if self._history else None
-        self._history = [_Snapshot(t, last.omega if last else np.zeros(4), self.filter.pose, self.filter.covariance,
+        self._history = [_Snapshot(t, last.omega if last else np.zeros(4), *self.filter.state,
                                    angles=last.angles if last else None)]
         kept = [p for p in self._pending if p.t >= t - _TIME_EPS]
         self.discarded_before_reset += len(self._pending) - len(kept)
@@ -147,7 +147,7 @@ class LaggedPoseFilter:
         the prediction over the gap uses instead of the speeds at its ends (counted in ``gaps``)."""
         omega = np.asarray(omega, dtype=float)
         angles = None if angles is None else np.asarray(angles, dtype=float)
-        current = _Snapshot(t, omega, self.filter.pose, self.filter.covariance, grip_speeds,
+        current = _Snapshot(t, omega, *self.filter.state, grip_speeds,
                             angles if angles is not None and np.all(np.isfinite(angles)) else None)
         if self._history:
             last = self._history[-1]
@@ -157,7 +157,7 @@ class LaggedPoseFilter:
                 current.gap_speeds = (current.angles - last.angles) / (t - last.t)
                 self.gaps += 1
             self.filter.predict(*_speeds_into(last, current), t - last.t, grip_speeds)
-        current.pose, current.covariance = self.filter.pose, self.filter.covariance
+        current.state, current.covariance = self.filter.state
         self._history.append(current)
         if self._scheduled_reset is not None and t + _TIME_EPS >= self._scheduled_reset[0]:
             _, pose, covariance = self._scheduled_reset
@@ -179,7 +179,7 @@ class LaggedPoseFilter:
             return
         start = max(0, bisect.bisect_right(times, usable[0].t + _TIME_EPS) - 1)
         snapshot = self._history[start]
-        self.filter.restore(snapshot.pose, snapshot.covariance)   # a refused reading must not restart the timeout
+        self.filter.restore_state(snapshot.state, snapshot.covariance)   # not reset: a refused reading must not restart the timeout
         queue = list(usable)
         slip_periods = self.filter.slip_periods           # a replayed period is no new slip period
         for i in range(start, len(self._history)):
@@ -190,8 +190,7 @@ class LaggedPoseFilter:
             next_t = self._history[i + 1].t if i + 1 < len(self._history) else math.inf
             while queue and queue[0].t < next_t - _TIME_EPS:
                 queue.pop(0).apply(self.filter)
-            self._history[i].pose = self.filter.pose
-            self._history[i].covariance = self.filter.covariance
+            self._history[i].state, self._history[i].covariance = self.filter.state
         self.filter.slip_periods = slip_periods
 
 

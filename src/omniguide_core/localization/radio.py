@@ -115,6 +115,13 @@ def distance_from_rssi(rssi, calib: ReaderCalibration):
     return float(d) if d.ndim == 0 else d
 
 
+def averaged_rssi_sigma(per_reading_db: float, readings: int, static_db: float = 0.0) -> float:
+    """Std [dB] of the mean of ``readings`` readings at one spot (2.9): sqrt(static^2 + s^2 / n).
+    Averaging shrinks the per-reading part only; the static part (a shadowing field, the same at the
+    same spot, radio_environment) stays whole."""
+    return math.sqrt(static_db * static_db + per_reading_db * per_reading_db / readings)
+
+
 def distance_sigma_from_rssi(distance, calib: ReaderCalibration, sigma_db: float):
     """First-order std of (2.10) for an RSSI std of sigma_db: sigma_d = d ln10 sigma_db / (10 n).
 
