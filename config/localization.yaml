@@ -74,8 +74,11 @@ localizer:
     rssi_sigma_db: 0.0           # 0 = each reader's calibration residual
     # The site's static shadowing std [dB] (a field over the floor: the same at the same spot). A fix
     # from n readings averaged then has an RSSI error of variance static^2 + rssi_sigma^2 / n. 0 =
-    # readings independent. A run that surveys its own site sets it (calibration.shadowing_model).
+    # readings independent. With shadowing_correlation_m too, the initialization's refinement takes
+    # one reader's readings as correlated over the distance between them (pose_refinement). A run
+    # that surveys its own site sets all three (calibration.shadowing_model).
     shadowing_static_db: 0.0
+    shadowing_correlation_m: 0.0
 
 ekf:
   ros__parameters:

@@ -52,11 +52,12 @@ class Layout:
         self.tolerance = float(p["reader_position_tolerance_m"])
         self.sigma_db = rssi_sigmas(self.calibrations, p["rssi_sigma_db"])
         self.static_db = float(p["shadowing_static_db"])
+        self.correlation_m = float(p["shadowing_correlation_m"])
 
     def describe(self) -> str:
         return ", ".join(f"#{i} ({r[0]:.2f}, {r[1]:.2f}, {r[2]:.2f}) A={c.A:.1f} n={c.n:.2f} sigma={s:.1f} dB"
                          for i, (r, c, s) in enumerate(zip(self.readers, self.calibrations, self.sigma_db))) \
-            + (f"; static shadowing {self.static_db:.1f} dB" if self.static_db > 0.0 else "")
+            + (f"; static shadowing {self.static_db:.1f} dB over {self.correlation_m:.1f} m" if self.static_db > 0.0 else "")
 
 
 # --------------------------------------------------------------------------------------------

@@ -130,7 +130,8 @@ class LocalizerNode(Node):
                                       static_db=self.layout.static_db)
         initializer.sigma_db = self.layout.sigma_db.copy()
         return InitSequencer(initializer, p["goal_speed_mps"], p["goal_accel_mps2"], p["init_goal_lead_s"],
-                             p["init_settle_s"], refine=p["init_refine"], sigma_db=self.layout.sigma_db)
+                             p["init_settle_s"], refine=p["init_refine"], sigma_db=self.layout.sigma_db,
+                             correlation_m=self.layout.correlation_m)
 
     # -- input ------------------------------------------------------------------------------
     def on_rssi(self, msg: PointCloud) -> None:

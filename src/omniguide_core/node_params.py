@@ -293,7 +293,9 @@ _LAYOUT = schema("localization.yaml", {
     "reader_position_tolerance_m": 0.05,   # a reading's point must be this close to its reader
     "rssi_sigma_db": 0.0,                  # per-reading RSSI std; 0 = each reader's calibration residual
     "shadowing_static_db": 0.0,            # the site's static shadowing std (a survey's); 0 = readings independent
-}, positive=("reader_position_tolerance_m",), non_negative=("rssi_sigma_db", "shadowing_static_db")) | schema("zigbee_calibration.yaml", {
+    "shadowing_correlation_m": 0.0,        # its correlation distance; 0 = none modelled
+}, positive=("reader_position_tolerance_m",), non_negative=("rssi_sigma_db", "shadowing_static_db",
+                                                            "shadowing_correlation_m")) | schema("zigbee_calibration.yaml", {
     "calibrated_readers": [0.0],           # [x, y, z, A, n, residual_db] per reader (./omniguide calibrate)
 })
 
@@ -370,7 +372,6 @@ EKF = _ENABLED | ROBOT | FRAME_NAMES | _LAYOUT | schema("localization.yaml", {
     # while the core's WheelSlipDetector (on /wheel_states and /wheel_cmd) says a wheel slips
     "control_rate_hz": 100.0,                        # /wheel_states per second (the orchestrator's, per run)
     "slip_withheld_std": _FILTER.slip_withheld_std,
-    "shadowing_correlation_m": _FILTER.shadowing_correlation_m,   # its correlation distance; 0 = no shadowing states
     "slip_window_s": 0.05,
     "slip_accel_margin": 20.0,
     "slip_residual": 0.25,
@@ -383,7 +384,7 @@ EKF = _ENABLED | ROBOT | FRAME_NAMES | _LAYOUT | schema("localization.yaml", {
              "slip_residual_confirm_s", "wheel_cmd_timeout_s"),
    non_negative=("wheel_noise_floor", "wheel_noise_slope", "process_noise_floor", "initial_position_std_min_m",
                  "initial_heading_std_min_rad", "fix_delay_s", "rssi_delay_s", "output_smoothing_s",
-                 "slip_withheld_std", "tag_id", "shadowing_correlation_m"),
+                 "slip_withheld_std", "tag_id"),
    choices={"mode": ("loose", "tight")},
    lengths={"initial_pose_guess": 3, "initial_std_guess": 3, "process_noise_floor": 3})
 

@@ -302,9 +302,9 @@ def site_survey_rows(emulator_params: Mapping[str, Any], **survey_options: Any) 
     return survey_rows(*site_survey(emulator_params, **survey_options))
 
 
-# A static part above this in a surveyed site is worth a warning: the localizer's fixes and the EKF
-# model it (shadowing_model), but the initialization's refinement (pose_refinement) still takes
-# every reading's error as independent, and a short move cannot tell a field from an offset.
+# A static part above this in a surveyed site is worth a warning: the localizer and the EKF model it
+# (shadowing_model), but a field of metres cannot be told from the pose over the initialization's
+# short move, so the initial pose, and the run with it, carries it.
 STATIC_WARNING_DB = 1.0
 
 
@@ -318,9 +318,9 @@ def survey_note(surveys: Sequence[ReaderSurvey]) -> tuple[str, Optional[str]]:
     if worst <= STATIC_WARNING_DB:
         return note, None
     return note, (f"the site's readings carry a static part of up to {worst:.1f} dB (a shadowing field) that averaging at "
-                  "one spot does not shrink; the localizer's fixes and the EKF model it, but the pose initialization's "
-                  "refinement takes every reading as independent and its short move cannot tell the field from the "
-                  "pose: expect its pose, and so the fused run, to be off by about a metre or more (issue 14)")
+                  "one spot does not shrink; the localizer and the EKF model it, but the pose initialization's short "
+                  "move cannot tell such a field from the pose: expect the initial pose, and the fused run with it, "
+                  "to be off by about a metre (issue 14)")
 
 
 def static_fix_errors(emulator: RssiEmulator, calibrations: Sequence[ReaderCalibration], positions,

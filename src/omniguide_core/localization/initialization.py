@@ -379,7 +379,8 @@ class InitSequencer:
     stamps, so the sequence repeats exactly.
 
     With ``refine`` the result waits for the odometry to reach the end of the last window, then
-    :func:`refine_initial_pose` runs on every reading since :meth:`start`; if no odometry comes within
+    :func:`refine_initial_pose` runs on every reading since :meth:`start` (with the initializer's
+    ``static_db`` and ``correlation_m``, the site's static field, when both are set); if no odometry comes within
     ``odometry_wait_s`` of readings, the thesis's result is returned unrefined (and says why).
 
     Feed the odometry before :meth:`start` too: the last ``odometry_history_s`` are kept, and
@@ -393,7 +394,7 @@ class InitSequencer:
     def __init__(self, initializer: PoseInitializer, speed_limit: float, accel_limit: float,
                  goal_lead_s: float, settle_s: float, refine: bool = False, sigma_db=None,
                  odometry_wait_s: float = 10.0, gate_sigma: float = 3.0, odometry_history_s: float = 10.0,
-                 odometry_lead_s: float = 0.1) -> None:
+                 odometry_lead_s: float = 0.1, correlation_m: float = 0.0) -> None:
         self.initializer = initializer
         self.request = initializer.request
         self.duration = move_duration(self.request, speed_limit, accel_limit)
@@ -405,6 +406,7 @@ class InitSequencer:
         self.gate_sigma = float(gate_sigma)
         self.odometry_history_s = float(odometry_history_s)
         self.odometry_lead_s = float(odometry_lead_s)
+        self.correlation_m = float(correlation_m)     # the field's; its std is the initializer's static_db
         if not 0.0 <= self.odometry_lead_s < self.odometry_history_s:
             raise ValueError("need 0 <= odometry_lead_s < odometry_history_s")
         self.active = False
@@ -485,7 +487,8 @@ class InitSequencer:
             refined = refine_initial_pose(result.pose, result.t, t_odom, poses, reading[:, 0],
                                           reading[:, 1].astype(int), reading[:, 2], self.initializer.readers,
                                           self.initializer.calibrations, self.sigma_db,
-                                          self.initializer.tag_height, gate_sigma=self.gate_sigma)
+                                          self.initializer.tag_height, gate_sigma=self.gate_sigma,
+                                          static_db=self.initializer.static_db, correlation_m=self.correlation_m)
         except LocalizationError as exc:
             return InitDone(result, None, result.t, f"refinement failed: {exc}")
         return InitDone(result, refined, result.t)

@@ -33,15 +33,14 @@ def calibration_file(config_dir: str | Path, scenario) -> Path:
 def use_site_survey(node_params: dict[str, dict], rows: np.ndarray, model: Optional[ShadowingModel] = None) -> None:
     """The localizer and the EKF of a run calibrated by its site survey's ``rows`` (site_survey_rows),
     and, given the survey's ``model`` (calibration.shadowing_model), told its static shadowing: both
-    take its per-reading part as rssi_sigma_db and its static std, the EKF its correlation distance."""
+    take its per-reading part as rssi_sigma_db, its static std and its correlation distance."""
     flat = [float(v) for v in np.asarray(rows, dtype=float).ravel()]
     for name in ("localizer", "ekf"):
         node_params[name]["calibrated_readers"] = list(flat)
         if model is not None:
             node_params[name]["rssi_sigma_db"] = float(model.per_reading_db)
             node_params[name]["shadowing_static_db"] = float(model.static_db)
-    if model is not None:
-        node_params["ekf"]["shadowing_correlation_m"] = float(model.correlation_m)
+            node_params[name]["shadowing_correlation_m"] = float(model.correlation_m)
 
 
 def localization_enabled(setting: object, feedback: str) -> bool:

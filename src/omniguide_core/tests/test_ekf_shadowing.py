@@ -13,6 +13,7 @@ from omniguide_core.localization.ekf_config import PoseFilterConfig
 from omniguide_core.localization.ekf_models import rssi_model
 from omniguide_core.localization.fixes import fix_from_readings
 from omniguide_core.localization.lagged_filter import LaggedPoseFilter
+from omniguide_core.localization.pose_refinement import refine_initial_pose
 from omniguide_core.localization.radio import ReaderCalibration, averaged_rssi_sigma
 from omniguide_core.localization.radio_environment import ShadowingField
 from omniguide_core.localization.reader_health import reader_label
@@ -173,3 +174,51 @@ def test_the_survey_variogram_finds_the_fields_correlation_distance():
         assert split_residual(surveys[0]).per_reading_db == pytest.approx(2.0, rel=0.03)
     assert float(np.median(estimates)) == pytest.approx(3.0, rel=0.15)
     assert 0.7 * 3.0 < min(estimates) and max(estimates) < 2.0 * 3.0
+
+
+def _initialization_in_a_field(site: int, correlated: bool):
+    """Steps 1-5 seen by the refinement: 5 s standing, 2.5 m along body x at 0.2 m/s, 5 s standing,
+    3 readers at 5 Hz in a field of STATIC_DB over CORRELATION_M plus FADING_DB per reading; the
+    exact odometry. Returns (pose error, covariance) of the refined pose at the end."""
+    rng = np.random.default_rng([site, 0])
+    fields = [ShadowingField(STATIC_DB, CORRELATION_M, np.random.default_rng([site, 1, i])) for i in range(3)]
+    t_odom = np.arange(0.0, 22.51, 0.01)
+    along = np.clip((t_odom - 5.0) * 0.2, 0.0, 2.5)
+    q = np.column_stack([along, np.zeros_like(along), np.zeros_like(along)])
+    start = np.array([1.5, 4.0, 0.5])
+    heading = np.array([math.cos(start[2]), math.sin(start[2])])
+    t_read, index, rssi = [], [], []
+    for t in np.arange(0.0, 22.5, 0.2):
+        where = start[:2] + heading * np.interp(t, t_odom, along)
+        for i in range(3):
+            pose = np.array([*where, start[2]])
+            t_read.append(t)
+            index.append(i)
+            rssi.append(h(i, pose) + fields[i](where) + FADING_DB * rng.standard_normal())
+    end = np.array([*(start[:2] + 2.5 * heading), start[2]])
+    guess = end + np.array([0.3, -0.2, 0.2])
+    if correlated:
+        refined = refine_initial_pose(guess, 22.5, t_odom, q, t_read, index, rssi, READERS, CALIBRATIONS,
+                                      [FADING_DB] * 3, TAG_HEIGHT, static_db=STATIC_DB, correlation_m=CORRELATION_M)
+    else:     # the refinement of before: every reading independent, of the whole residual's std
+        refined = refine_initial_pose(guess, 22.5, t_odom, q, t_read, index, rssi, READERS, CALIBRATIONS,
+                                      [math.hypot(STATIC_DB, FADING_DB)] * 3, TAG_HEIGHT)
+    error = refined.pose - end
+    error[2] = math.remainder(error[2], 2.0 * math.pi)
+    return error, refined.covariance
+
+
+def test_the_initial_pose_refinement_in_a_field_says_how_far_off_it_is():
+    # The normalized estimation error squared e^T P^-1 e of a consistent 3-dof estimate is chi-square
+    # with 3 dof (median 2.37). Over 20 sites: 3.0 with the readings correlated by the field
+    # (generalized least squares), 106 taken as independent, whose covariance counts 25 readings at
+    # one spot as 25 looks at the field; median position error 0.53 m against 0.69 m, heading 11.8
+    # against 15.9 deg (measured when this was written). A field of 3 dB over 2.5 m leaves the pose
+    # half a metre off whatever the estimator: the information is not in a 2.5 m move.
+    nees, errors = {}, {}
+    for correlated in (True, False):
+        runs = [_initialization_in_a_field(site, correlated) for site in range(1, 21)]
+        nees[correlated] = float(np.median([e @ np.linalg.solve(P, e) for e, P in runs]))
+        errors[correlated] = float(np.median([np.hypot(e[0], e[1]) for e, _ in runs]))
+    assert 1.0 < nees[True] < 8.0 and nees[False] > 50.0, nees
+    assert errors[True] < 0.9 * errors[False], errors

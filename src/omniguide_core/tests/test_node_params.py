@@ -77,7 +77,7 @@ def test_every_config_file_and_every_node_section_has_cases():
     covered = {(file, node) for file, node, _ in CASES}
     assert {file for file, _ in covered} == set(FILES)
     assert {node for _, node in covered} == set(NODES)
-    assert len(CASES) == 216   # README (Reliability) quotes it: a key added or dropped changes it
+    assert len(CASES) == 217   # README (Reliability) quotes it: a key added or dropped changes it
 
 
 @pytest.mark.parametrize("node", ["zigbee_emulator", "localizer"])
