@@ -172,6 +172,16 @@ def collect_until(results, deadline: Deadline, keep_s: float = 0.0) -> list:
             return collected
 
 
+def pool_map(function, jobs, deadline: Deadline | None = None, keep_s: float = 0.0) -> list:
+    """``function`` over ``jobs`` on two processes, in order, until the deadline (less ``keep_s``)."""
+    import multiprocessing
+    workers = max(1, min(2, len(os.sched_getaffinity(0))))
+    with multiprocessing.get_context("fork").Pool(workers) as pool:
+        done = collect_until(pool.imap(function, jobs, chunksize=1), deadline or Deadline(None), keep_s)
+        pool.terminate()
+    return done
+
+
 def finish(name: str, args: argparse.Namespace, began_wall: float, started: str,
            results: dict[str, Any], summary: str) -> dict[str, Any]:
     """Write/print the document and print the summary line; returns the document."""

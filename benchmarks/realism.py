@@ -24,8 +24,6 @@ only (b) carries the floor's drift, and reports (a) (``vs_feedback_mean_cm``) be
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
 import time
 
 import _common as common
@@ -130,20 +128,11 @@ def summarise(trials: list[dict], name: str) -> dict:
     return out
 
 
-def _pool_map(function, jobs, deadline: common.Deadline | None = None, keep_s: float = 0.0):
-    """``function`` over ``jobs`` on two processes, in order, until the deadline (less ``keep_s``)."""
-    workers = max(1, min(2, len(os.sched_getaffinity(0))))
-    with multiprocessing.get_context("fork").Pool(workers) as pool:
-        done = common.collect_until(pool.imap(function, jobs, chunksize=1), deadline or common.Deadline(None), keep_s)
-        pool.terminate()
-    return done
-
-
 def fit(seeds, candidates: list[tuple[float, float]]) -> list[dict]:
     """Seed-means of Table 3.2's two figures at each candidate (radius_bias, geometry scale)."""
     out = []
     for radius_bias, scale in candidates:
-        trials = _pool_map(experiment_trial, [("experiment_line", s, candidate_overrides(radius_bias, scale))
+        trials = common.pool_map(experiment_trial, [("experiment_line", s, candidate_overrides(radius_bias, scale))
                                               for s in seeds])
         row = {"radius_bias": radius_bias, "geometry_scale": scale, "seeds": len(trials),
                "mean_cm": round(float(np.mean([t["mean_cm"] for t in trials])), 3),
@@ -165,10 +154,10 @@ def main() -> None:
     # seed by seed, both experiments: a run stopped at the budget still covers both
     jobs = [(name, seed, ()) for seed in seeds for name in THESIS]
     keep = 0.0 if args.budget_s is None else 0.1 * args.budget_s     # the static fixes take ~1 s a site
-    trials = _pool_map(experiment_trial, jobs, deadline, keep_s=keep)
-    static = _pool_map(static_trial, list(seeds), deadline)
+    trials = common.pool_map(experiment_trial, jobs, deadline, keep_s=keep)
+    static = common.pool_map(static_trial, list(seeds), deadline)
     sweep_seeds = STATIC_SWEEP_SEEDS[:2] if args.quick else STATIC_SWEEP_SEEDS
-    sweep = _pool_map(_sweep_trial, [(db, seed) for db in STATIC_SWEEP_DB for seed in sweep_seeds], deadline)
+    sweep = common.pool_map(_sweep_trial, [(db, seed) for db in STATIC_SWEEP_DB for seed in sweep_seeds], deadline)
     experiments = {name: summarise(trials, name) for name in THESIS}
     static_table = {}
     for truth_xy, thesis_xy in loc.FIG_2_9.items():

@@ -255,4 +255,6 @@ def test_a_fleet_is_calibrated_on_its_one_floor_robot_1s():
     for params in robot_params:
         np.testing.assert_array_equal(params["localizer"]["calibrated_readers"], shared)
         np.testing.assert_array_equal(params["ekf"]["calibrated_readers"], shared)
+        for key in ("rssi_sigma_db", "shadowing_static_db", "shadowing_correlation_m"):   # and robot 1's field model
+            assert params["localizer"][key] == params["ekf"][key] == robot_params[0]["ekf"][key] > 0.0
     np.testing.assert_array_equal(shared, own[0])       # robot 1's site

@@ -36,7 +36,7 @@ QUICK_LIMIT_S = {"control_law": 10, "physics": 10, "localization": 20, "loop": 3
 # QUICK_DURATION_S with --quick); its limit is OPT_IN_WALL_PER_SIM_S per simulated second (a
 # lockstep real-time factor of 0.5, a loaded machine) plus OPT_IN_STARTUP_S.
 OPT_IN = ("long_run", "fused_graph", "reliability", "monte_carlo", "view_cost", "recorder", "executors",
-          "loop_profile", "realism", "fleet", "stopped_reader")
+          "loop_profile", "realism", "fleet", "stopped_reader", "fused_plant")
 # Opt-in benchmarks whose length is simulated time (--duration); the others have a fixed limit.
 BY_DURATION = ("long_run", "fused_graph")
 LIMIT_S["reliability"], QUICK_LIMIT_S["reliability"] = 1800, 240   # the fault suite, once
@@ -48,6 +48,7 @@ LIMIT_S["loop_profile"], QUICK_LIMIT_S["loop_profile"] = 600, 240  # 2 profiled 
 LIMIT_S["realism"], QUICK_LIMIT_S["realism"] = 1200, 300         # 2 experiments x 10 (2) seeds on the plant, the fixes
 LIMIT_S["fleet"], QUICK_LIMIT_S["fleet"] = 1500, 900             # 3 fused fleets (1, 2, 2 robots)
 LIMIT_S["stopped_reader"], QUICK_LIMIT_S["stopped_reader"] = 600, 300  # 2 (1) x (4 cases x 22 s + 2 x 40 s)
+LIMIT_S["fused_plant"], QUICK_LIMIT_S["fused_plant"] = 900, 240  # 2 experiments x 10 (2) seeds x 2 filters on the plant
 OPT_IN_WALL_PER_SIM_S = 2.0
 OPT_IN_STARTUP_S = 300.0
 MANIFEST = "bench_run.json"

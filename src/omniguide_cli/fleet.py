@@ -24,7 +24,6 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 import yaml
 
 from omniguide_core.localization.run_params import use_site_survey
@@ -126,9 +125,9 @@ def calibrate_on_the_shared_site(scenarios: Sequence[Scenario], robot_params: Se
     (shared_emulator_params): every robot's localizer and EKF get that survey, not one of the
     site its own seed would make."""
     if surveys_its_site(scenarios[0]):
-        calibrate_by_site_survey(robot_params[0], shared_emulator_params(robot_params))
+        rows, model = calibrate_by_site_survey(robot_params[0], shared_emulator_params(robot_params))
         for params in robot_params[1:]:
-            use_site_survey(params, np.asarray(robot_params[0]["localizer"]["calibrated_readers"]))
+            use_site_survey(params, rows, model)
 
 
 def write_robot_params_file(path: Path, namespace: str, node_params: dict[str, dict[str, Any]]) -> None:

@@ -33,17 +33,20 @@ def _robot_dict(params: RobotParams) -> dict[str, Any]:
     return {**dataclasses.asdict(params), **frames}
 
 
-def calibrate_by_site_survey(node_params: dict[str, dict[str, Any]], emulator_params: dict[str, Any]) -> None:
+def calibrate_by_site_survey(node_params: dict[str, dict[str, Any]], emulator_params: dict[str, Any]):
     """The localizer and the EKF of ``node_params`` calibrated by a survey of the floor the zigbee
-    emulator of ``emulator_params`` builds (calibration.site_survey), and what it found printed."""
+    emulator of ``emulator_params`` builds (calibration.site_survey), and what it found printed.
+    Returns (the calibration rows, the shadowing model) it gave them."""
     from omniguide_core.localization.calibration import shadowing_model, site_survey, survey_note, survey_rows
     from omniguide_core.localization.run_params import use_site_survey
     readers, surveys = site_survey(emulator_params)
-    use_site_survey(node_params, survey_rows(readers, surveys), shadowing_model(surveys))
+    rows, model = survey_rows(readers, surveys), shadowing_model(surveys)
+    use_site_survey(node_params, rows, model)
     note, warning = survey_note(surveys)
     print(f"[omniguide] zigbee: {note}", file=sys.stderr, flush=True)
     if warning:
         print(f"[omniguide] WARNING: {warning}", file=sys.stderr, flush=True)
+    return rows, model
 
 
 def build_run_params(scenario: Scenario, scenario_file: Path, mode: str,
