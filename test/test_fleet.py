@@ -126,6 +126,10 @@ def run_fleet(out: Path, robots: int, overrides) -> dict:
         return fleet.run_fleet("experiment_line", out, robots, list(overrides))
 
 
+def _seconds(stamp) -> float:
+    return round(stamp.sec + stamp.nanosec * 1e-9, 6)
+
+
 def robot_metrics(out: Path, k: int) -> dict:
     import json
     return json.loads((out / f"robot_{k}" / "metrics.json").read_text())
@@ -154,7 +158,12 @@ def test_a_each_robot_of_a_fleet_on_dead_reckoning_is_the_one_robot_run(graph_do
         assert in_fleet["bag"]["lost_messages"] == 0 and in_fleet["control"]["missed_periods"] == 0
         topics = bag_of(tmp_path / "fleet", k)
         assert all(t.startswith(f"/robot_{k}/") for t in topics), sorted(topics)
-        assert len(topics[f"/robot_{k}/odom"]) == len(topics[f"/robot_{k}/clock"]) == 801
+        # 801 periods (0 to 8 s) on each; a period the simulator re-published because its answer took
+        # over lockstep_resend_s of wall time (a busy machine) is recorded twice, with the same stamp
+        clock_stamps = [_seconds(m.clock) for _, m in topics[f"/robot_{k}/clock"]]
+        odom_stamps = [_seconds(m.header.stamp) for _, m in topics[f"/robot_{k}/odom"]]
+        assert sorted(set(clock_stamps)) == sorted(set(odom_stamps)) and len(set(odom_stamps)) == 801
+        assert len(clock_stamps) - 801 <= 3 and len(odom_stamps) - 801 <= 3, (len(clock_stamps), len(odom_stamps))
         _, odom = topics[f"/robot_{k}/odom"][-1]
         assert (odom.header.frame_id, odom.child_frame_id) == (f"robot_{k}/odom", f"robot_{k}/base_link")
         _, truth = topics[f"/robot_{k}/sim/ground_truth"][-1]
