@@ -360,6 +360,9 @@ class EkfNode(Node):
             values["x"], values["y"], values["theta"] = (float(v) for v in f.pose)
             for reader, health in status["readers"].items():
                 values.update({f"reader {reader} {key}": value for key, value in health.items()})
+            for reader, (offset_db, std_db) in f.filter.shadowing.items():    # when the field is modelled
+                values[f"reader {reader} shadowing_db"] = offset_db
+                values[f"reader {reader} shadowing_std_db"] = std_db
             quarantined = [f"{reader} {h['state']}" for reader, h in status["readers"].items()
                            if h["state"] != READER_OK]
         values.update({"too_old": f.too_old, "late": f.late, "late_resets": f.late_resets,
