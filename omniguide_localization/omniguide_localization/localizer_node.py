@@ -127,11 +127,10 @@ class LocalizerNode(Node):
                                       n_samples=p["init_samples"], move_distance=p["init_move_distance_m"],
                                       move_body_direction=p["init_move_direction_rad"],
                                       collect_timeout=p["init_collect_timeout_s"], sigma_db=None,
-                                      static_db=self.layout.static_db)
+                                      static_db=self.layout.static_db, correlation_m=self.layout.correlation_m)
         initializer.sigma_db = self.layout.sigma_db.copy()
         return InitSequencer(initializer, p["goal_speed_mps"], p["goal_accel_mps2"], p["init_goal_lead_s"],
-                             p["init_settle_s"], refine=p["init_refine"], sigma_db=self.layout.sigma_db,
-                             correlation_m=self.layout.correlation_m)
+                             p["init_settle_s"], refine=p["init_refine"], sigma_db=self.layout.sigma_db)
 
     # -- input ------------------------------------------------------------------------------
     def on_rssi(self, msg: PointCloud) -> None:

@@ -37,11 +37,9 @@ def calibrate_by_site_survey(node_params: dict[str, dict[str, Any]], emulator_pa
     """The localizer and the EKF of ``node_params`` calibrated by a survey of the floor the zigbee
     emulator of ``emulator_params`` builds (calibration.site_survey), and what it found printed.
     Returns (the calibration rows, the shadowing model) it gave them."""
-    from omniguide_core.localization.calibration import shadowing_model, site_survey, survey_note, survey_rows
-    from omniguide_core.localization.run_params import use_site_survey
-    readers, surveys = site_survey(emulator_params)
-    rows, model = survey_rows(readers, surveys), shadowing_model(surveys)
-    use_site_survey(node_params, rows, model)
+    from omniguide_core.localization.calibration import survey_note
+    from omniguide_core.localization.run_params import calibrate_by_site_survey as calibrate
+    surveys, rows, model = calibrate(node_params, emulator_params)
     note, warning = survey_note(surveys)
     print(f"[omniguide] zigbee: {note}", file=sys.stderr, flush=True)
     if warning:

@@ -21,11 +21,10 @@ import numpy as np
 
 from omniguide_core.control.laws import PlatformState, Reference
 from omniguide_core.evaluation.metrics import RunRecord
-from omniguide_core.localization.calibration import shadowing_model, site_survey, survey_rows
 from omniguide_core.localization.dead_reckoning import DeadReckoner
 from omniguide_core.localization.fused_estimator import FusedEstimator, RadioSite, radio_site_from_run_params
 from omniguide_core.localization.initialization import INITIALIZATION_STD
-from omniguide_core.localization.run_params import localization_run_params, use_site_survey
+from omniguide_core.localization.run_params import calibrate_by_site_survey, localization_run_params
 from omniguide_core.platform.kinematics import world_velocity_from_wheel_speeds
 from omniguide_core.platform.params import RobotParams
 from omniguide_core.platform.pybullet_plant import PyBulletPlant
@@ -50,11 +49,10 @@ def localization_node_params(scenario: Scenario, config_dir: str | Path | None =
     them (omniguide_cli.run_params.build_run_params): config/localization.yaml, the radio floor,
     and, where the run has a site of its own, the calibration its site survey fits."""
     config_dir = Path(config_dir) if config_dir is not None else scenarios_dir().parent
-    params, _ = localization_run_params(config_dir, scenario, {}, 0.2, 0.1)
+    params, _ = localization_run_params(config_dir, scenario, {}, 0.2, 0.1)   # the goal limits set only the extra time
     params["zigbee_emulator"].update(zigbee_emulator_parameters(scenario))
     if surveys_its_site(scenario):
-        readers, surveys = site_survey(params["zigbee_emulator"])
-        use_site_survey(params, survey_rows(readers, surveys), shadowing_model(surveys))
+        calibrate_by_site_survey(params, params["zigbee_emulator"])
     return params
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from omniguide_core.localization.fixes import fix_from_readings
 from omniguide_core.localization.radio import SENSITIVITY_DBM, ReaderCalibration, RssiEmulator, fit_log_distance
-from omniguide_core.localization.radio_environment import RadioEnvironment, radio_channel_of
+from omniguide_core.localization.radio_environment import RadioEnvironment, radio_channel_of, shadowing_correlation
 from omniguide_core.localization.reader_table import (
     SITE_ROW,
     match_readers,
@@ -222,7 +222,7 @@ def shadowing_correlation_m(surveys: Sequence[ReaderSurvey]) -> float:
     def squared_error(d_c: float) -> float:
         total = 0.0
         for h, gamma in terms:
-            shape = 1.0 - np.exp(-h / d_c)
+            shape = 1.0 - shadowing_correlation(h, d_c)
             sill = max(0.0, float(shape @ gamma) / float(shape @ shape))
             total += float(np.sum((gamma - sill * shape) ** 2))
         return total

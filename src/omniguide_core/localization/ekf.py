@@ -48,6 +48,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from omniguide_core.localization.ekf_config import NOISE_REFERENCE_INTERVAL, FusionError, PoseFilterConfig
 from omniguide_core.localization.ekf_models import chi2_gate, odometry_step, rssi_model
 from omniguide_core.localization.radio import ReaderCalibration
+from omniguide_core.localization.radio_environment import shadowing_correlation
 from omniguide_core.localization.reader_health import READER_OK, ReaderHealth, reader_label
 from omniguide_core.platform.kinematics import wrap_angle
 from omniguide_core.platform.params import RobotParams
@@ -215,7 +216,7 @@ class PoseFilter:
         """The prediction of X whole: the shadowing states decay by phi = exp(-|delta d| / d_c) over
         the planar distance the pose moves, and gain sigma_s^2 (1 - phi^2) of variance."""
         x = self._ekf.x
-        phi = math.exp(-math.hypot(new[0] - x[0], new[1] - x[1]) / self.config.shadowing_correlation_m)
+        phi = shadowing_correlation(math.hypot(new[0] - x[0], new[1] - x[1]), self.config.shadowing_correlation_m)
         k = len(x)
         F_all, Q_all = np.eye(k) * phi, np.eye(k) * (self.config.shadowing_static_db ** 2 * (1.0 - phi * phi))
         F_all[:3, :3], Q_all[:3, :3] = F, Q

@@ -77,14 +77,10 @@ def radio_site_from_config(config_dir: str | Path, readers, shadowing_db: float 
     emulator = load_ros_params(config_dir / "localization.yaml", "zigbee_emulator")
     ekf = load_ros_params(config_dir / "localization.yaml", "ekf")
     calibration = Path(calibration) if calibration is not None else config_dir / "zigbee_calibration.yaml"
-    calibrated = load_ros_params(calibration, "ekf")["calibrated_readers"]
-    readers = np.asarray(readers, dtype=float).reshape(-1, 3)
-    A, n = site_parameters_for(readers, reader_rows(emulator["site_readers"], SITE_ROW, "site_readers"),
-                               emulator["default_true_A"], emulator["default_true_n"])
-    calibrations = calibrations_for(readers, reader_rows(calibrated, CALIBRATION_ROW, "calibrated_readers"))
-    return RadioSite(readers, A, n, tuple(calibrations), rssi_sigmas(calibrations, ekf["rssi_sigma_db"]),
-                     float(emulator["tag_height"]), float(rate_hz), _channel_options(emulator, shadowing_db),
-                     PoseFilterConfig.from_ekf_params(ekf), _slip_detector_options(ekf))
+    emulator.update(readers=np.asarray(readers, dtype=float).ravel().tolist(), shadowing_db=float(shadowing_db),
+                    rate_hz=float(rate_hz))
+    ekf["calibrated_readers"] = load_ros_params(calibration, "ekf")["calibrated_readers"]
+    return radio_site_from_run_params(emulator, ekf)
 
 
 def radio_site_from_run_params(emulator: dict, ekf: dict) -> RadioSite:

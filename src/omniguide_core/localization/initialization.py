@@ -169,14 +169,15 @@ class PoseInitializer:
     A fix is made once every reader has ``n_samples`` readings, or once at least three have and
     ``collect_timeout`` seconds have passed since the window opened (a silent reader does not block).
     ``sigma_db`` is the per-reading RSSI std used for the fix covariance; by default each reader's
-    calibration residual (floored at ``MIN_RSSI_SIGMA_DB``). ``static_db``, the site's static
-    shadowing std (0: none), which averaging at one spot does not shrink (:func:`averaged_rssi_sigma`).
+    calibration residual (floored at ``MIN_RSSI_SIGMA_DB``). ``static_db`` and ``correlation_m``, the
+    site's static shadowing field (0: none): its std, which averaging at one spot does not shrink
+    (:func:`averaged_rssi_sigma`), and its correlation distance (for the refinement, InitSequencer).
     """
 
     def __init__(self, readers, calibrations: Sequence[ReaderCalibration], tag_height: float,
                  n_samples: int = 20, move_distance: float = 1.0, move_body_direction: float = 0.0,
                  moving_window: Optional[int] = None, collect_timeout: float = 10.0,
-                 sigma_db: Optional[float] = None, static_db: float = 0.0) -> None:
+                 sigma_db: Optional[float] = None, static_db: float = 0.0, correlation_m: float = 0.0) -> None:
         T = finite_array("readers", readers, "an (m, 3) array", 2)
         if T.shape[1] != 3 or T.shape[0] < 3:
             raise LocalizationError(f"readers must be (m >= 3, 3), got shape {T.shape}")
@@ -197,6 +198,7 @@ class PoseInitializer:
         self.sigma_db = np.array([max(MIN_RSSI_SIGMA_DB, c.residual_rms_db) if sigma_db is None
                                   else float(sigma_db) for c in self.calibrations])
         self.static_db = finite_scalar("static_db", static_db)
+        self.correlation_m = finite_scalar("correlation_m", correlation_m)
         self.reset()
 
     def reset(self, t: float = 0.0) -> None:
@@ -394,7 +396,7 @@ class InitSequencer:
     def __init__(self, initializer: PoseInitializer, speed_limit: float, accel_limit: float,
                  goal_lead_s: float, settle_s: float, refine: bool = False, sigma_db=None,
                  odometry_wait_s: float = 10.0, gate_sigma: float = 3.0, odometry_history_s: float = 10.0,
-                 odometry_lead_s: float = 0.1, correlation_m: float = 0.0) -> None:
+                 odometry_lead_s: float = 0.1) -> None:
         self.initializer = initializer
         self.request = initializer.request
         self.duration = move_duration(self.request, speed_limit, accel_limit)
@@ -406,7 +408,6 @@ class InitSequencer:
         self.gate_sigma = float(gate_sigma)
         self.odometry_history_s = float(odometry_history_s)
         self.odometry_lead_s = float(odometry_lead_s)
-        self.correlation_m = float(correlation_m)     # the field's; its std is the initializer's static_db
         if not 0.0 <= self.odometry_lead_s < self.odometry_history_s:
             raise ValueError("need 0 <= odometry_lead_s < odometry_history_s")
         self.active = False
@@ -488,7 +489,8 @@ class InitSequencer:
                                           reading[:, 1].astype(int), reading[:, 2], self.initializer.readers,
                                           self.initializer.calibrations, self.sigma_db,
                                           self.initializer.tag_height, gate_sigma=self.gate_sigma,
-                                          static_db=self.initializer.static_db, correlation_m=self.correlation_m)
+                                          static_db=self.initializer.static_db,
+                                          correlation_m=self.initializer.correlation_m)
         except LocalizationError as exc:
             return InitDone(result, None, result.t, f"refinement failed: {exc}")
         return InitDone(result, refined, result.t)

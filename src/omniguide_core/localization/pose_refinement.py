@@ -11,6 +11,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from omniguide_core.localization.radio import ReaderCalibration
+from omniguide_core.localization.radio_environment import shadowing_correlation
 from omniguide_core.localization.reading_schedule import _TIME_EPS
 from omniguide_core.localization.validation import LocalizationError
 from omniguide_core.platform.kinematics import wrap_angle
@@ -103,7 +104,7 @@ class _Whitener:
                 rows = np.flatnonzero(index == reader)
                 xy = q[rows, :2]
                 distance = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-                correlated = np.eye(len(rows)) + self.field.ratio ** 2 * np.exp(-distance / self.field.correlation_m)
+                correlated = np.eye(len(rows)) + self.field.ratio ** 2 * shadowing_correlation(distance, self.field.correlation_m)
                 L = np.linalg.cholesky(correlated)
                 factors.append((rows, solve_triangular(L, np.eye(len(rows)), lower=True)))
             self._factors[key] = factors

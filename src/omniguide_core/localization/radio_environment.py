@@ -77,6 +77,15 @@ BIAS_SUBSTREAM = 1000
 FADING_SUBSTREAM = 1001
 
 
+def shadowing_correlation(distance_m, correlation_m: float):
+    """Gudmundson's correlation of a shadowing field between two points ``distance_m`` apart,
+    exp(-d / d_c) (module docstring): a float for a float, an array for an array. The one model the
+    field is drawn from here and the filters assume (ekf, pose_refinement, calibration)."""
+    if np.ndim(distance_m) == 0:
+        return math.exp(-float(distance_m) / correlation_m)
+    return np.exp(-np.asarray(distance_m, dtype=float) / correlation_m)
+
+
 def _non_negative(name: str, value: float) -> float:
     try:
         number = float(value)

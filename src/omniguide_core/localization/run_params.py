@@ -5,11 +5,16 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
-from omniguide_core.localization.calibration import ShadowingModel
+from omniguide_core.localization.calibration import (
+    ReaderSurvey,
+    ShadowingModel,
+    shadowing_model,
+    site_survey,
+    survey_rows,
+)
 from omniguide_core.localization.initialization import MoveRequest, initialization_time_bound
 from omniguide_core.localization.reader_table import CALIBRATION_ROW, calibrations_for, reader_rows
 from omniguide_core.localization.validation import LocalizationError
@@ -30,17 +35,27 @@ def calibration_file(config_dir: str | Path, scenario) -> Path:
     return Path(own) if own is not None else Path(config_dir) / DEFAULT_CALIBRATION_FILE
 
 
-def use_site_survey(node_params: dict[str, dict], rows: np.ndarray, model: Optional[ShadowingModel] = None) -> None:
-    """The localizer and the EKF of a run calibrated by its site survey's ``rows`` (site_survey_rows),
-    and, given the survey's ``model`` (calibration.shadowing_model), told its static shadowing: both
-    take its per-reading part as rssi_sigma_db, its static std and its correlation distance."""
+def use_site_survey(node_params: dict[str, dict], rows: np.ndarray, model: ShadowingModel) -> None:
+    """The localizer and the EKF of a run calibrated by its site survey's ``rows`` (survey_rows) and
+    told the static shadowing its ``model`` found (calibration.shadowing_model): both take its
+    per-reading part as rssi_sigma_db, its static std and its correlation distance."""
     flat = [float(v) for v in np.asarray(rows, dtype=float).ravel()]
     for name in ("localizer", "ekf"):
         node_params[name]["calibrated_readers"] = list(flat)
-        if model is not None:
-            node_params[name]["rssi_sigma_db"] = float(model.per_reading_db)
-            node_params[name]["shadowing_static_db"] = float(model.static_db)
-            node_params[name]["shadowing_correlation_m"] = float(model.correlation_m)
+        node_params[name]["rssi_sigma_db"] = float(model.per_reading_db)
+        node_params[name]["shadowing_static_db"] = float(model.static_db)
+        node_params[name]["shadowing_correlation_m"] = float(model.correlation_m)
+
+
+def calibrate_by_site_survey(node_params: dict[str, dict],
+                             emulator_params: dict) -> tuple[list[ReaderSurvey], np.ndarray, ShadowingModel]:
+    """The localizer and the EKF of ``node_params`` calibrated by a survey of the floor the zigbee
+    emulator of ``emulator_params`` builds (calibration.site_survey): (the surveys, the calibration
+    rows, the shadowing model) it gave them."""
+    readers, surveys = site_survey(emulator_params)
+    rows, model = survey_rows(readers, surveys), shadowing_model(surveys)
+    use_site_survey(node_params, rows, model)
+    return surveys, rows, model
 
 
 def localization_enabled(setting: object, feedback: str) -> bool:
