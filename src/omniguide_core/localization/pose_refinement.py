@@ -8,7 +8,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from omniguide_core.localization.radio import ReaderCalibration
 from omniguide_core.localization.radio_environment import shadowing_correlation
@@ -105,8 +104,9 @@ class _Whitener:
                 xy = q[rows, :2]
                 distance = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
                 correlated = np.eye(len(rows)) + self.field.ratio ** 2 * shadowing_correlation(distance, self.field.correlation_m)
-                L = np.linalg.cholesky(correlated)
-                factors.append((rows, solve_triangular(L, np.eye(len(rows)), lower=True)))
+                # numpy's inverse of the Cholesky factor, not scipy.linalg: importing that costs the
+                # localizer 0.3 s of start-up, enough for it to come up last and miss the first readings
+                factors.append((rows, np.linalg.inv(np.linalg.cholesky(correlated))))
             self._factors[key] = factors
         return self._factors[key]
 
